@@ -1,0 +1,1 @@
+"""Controllers of the hexapod (installed as ``hexapod_mjx.controllers``)."""

@@ -1,0 +1,1 @@
+"""Environments over the hexapod simulator (installed as ``hexapod_mjx.envs``)."""

@@ -1,0 +1,1 @@
+"""Evaluation and reports (installed as ``hexapod_mjx.eval``)."""

@@ -1,0 +1,67 @@
+"""The motor and amplifier model of one SEA joint: commanded current to joint-side motor torque.
+
+Written once against an array namespace ``xp`` (numpy for the runtime, jax.numpy for training).
+The amplifier saturates the current at +-current_limit (thesis 7.1.3, Fig. 7.6), and the
+back-EMF bounds it further along the motor's speed-torque line: with supply voltage V, terminal
+resistance R and k_e = k_t = V / omega_no_load, the current that can flow at shaft speed omega is
+(V - k_e omega) / R at most and (-V - k_e omega) / R at least, so the torque falls linearly to
+zero at the 4300 rpm no-load speed (ch. 3). The joint-side torque is eta * n * k_t * I
+(eq. 7.7 inverted, with gear efficiency eta). Saturation is reported, never silent.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from hexapod_mjx.params import ActuatorParams
+
+
+class MotorOutput(NamedTuple):
+    """Result of `motor_torque`.
+
+    Attributes:
+      torque: joint-side motor torque tau_m (N m), same shape as the command.
+      current: the current that actually flows (A), after the limits.
+      saturated: True where the command exceeded a limit.
+    """
+
+    torque: Any
+    current: Any
+    saturated: Any
+
+
+def current_bounds(motor_velocity: Any, act: ActuatorParams, xp: Any = np) -> tuple[Any, Any]:
+    """Lower and upper current reachable at joint-side motor velocity phi' (A).
+
+    Args:
+      motor_velocity: phi' (rad/s, joint side); the shaft turns n times faster.
+      act: actuator parameters.
+      xp: array namespace.
+    """
+    shaft_speed = act.gear_ratio * motor_velocity
+    back_emf = act.torque_constant * shaft_speed
+    upper = xp.minimum(act.current_limit, (act.supply_voltage - back_emf) / act.terminal_resistance)
+    lower = xp.maximum(-act.current_limit, (-act.supply_voltage - back_emf) / act.terminal_resistance)
+    return lower, upper
+
+
+def motor_torque(current: Any, motor_velocity: Any, act: ActuatorParams, xp: Any = np) -> MotorOutput:
+    """Joint-side torque for a commanded current (eq. 7.7 inverted, with the limits above).
+
+    Args:
+      current: commanded motor current (A), any shape.
+      motor_velocity: phi' (rad/s, joint side), broadcastable to `current`.
+      act: actuator parameters.
+      xp: array namespace.
+    """
+    lower, upper = current_bounds(motor_velocity, act, xp)
+    applied = xp.minimum(xp.maximum(current, lower), upper)
+    torque = act.gear_efficiency * act.gear_ratio * act.torque_constant * applied
+    return MotorOutput(torque=torque, current=applied, saturated=(current > upper) | (current < lower))
+
+
+def current_for_torque(torque: Any, act: ActuatorParams) -> Any:
+    """The current I = tau / (eta k_t n) that produces a joint-side torque (eq. 7.7)."""
+    return torque / (act.gear_efficiency * act.torque_constant * act.gear_ratio)

@@ -1,0 +1,1 @@
+"""Training scripts and optimizers (installed as ``hexapod_mjx.training``)."""
