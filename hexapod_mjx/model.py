@@ -257,38 +257,23 @@ def hexapod_mjcf(params: HexapodParams | None = None) -> str:
                 damping=act.spring_damping[j - 1],
                 pos=hip,
             )
-        coxa = _sub(torso, "body", name=f"{name}_coxa", pos=_fmt(*hip), quat=_quat_z(psi))
-        _sub(
-            coxa,
-            "joint",
-            name=C.link_joint(name, 1),
-            type="hinge",
-            axis="0 0 1",
-            range=_fmt(*leg.theta1_range),
+        # The serial chain coxa -> femur -> tibia (Fig. 4.2b). Axis -y for joints 2 and 3:
+        # positive theta2 lifts the femur (z = a2 sin theta2, eq. 4.6).
+        chain = (
+            ("coxa", 1, (0.0, 0.0, 1.0), leg.theta1_range, (leg.a1, 0.0, 0.0), leg.coxa_mass),
+            ("femur", 2, (0.0, -1.0, 0.0), leg.theta2_range, (leg.a2, 0.0, 0.0), leg.femur_mass),
+            # link 3 ends at the foot centre: a31 along the link, a32 normal to it (A.3)
+            ("tibia", 3, (0.0, -1.0, 0.0), leg.theta3_range, (leg.a31, 0.0, leg.a32), leg.tibia_mass),
         )
-        _capsule_link(coxa, f"{name}_coxa", (leg.a1, 0, 0), leg.coxa_mass, link_radius)
-        femur = _sub(coxa, "body", name=f"{name}_femur", pos=_fmt(leg.a1, 0, 0))
-        # Axis -y: positive theta2 lifts the femur (z = a2 sin theta2, eq. 4.6).
-        _sub(
-            femur,
-            "joint",
-            name=C.link_joint(name, 2),
-            type="hinge",
-            axis="0 -1 0",
-            range=_fmt(*leg.theta2_range),
-        )
-        _capsule_link(femur, f"{name}_femur", (leg.a2, 0, 0), leg.femur_mass, link_radius)
-        tibia = _sub(femur, "body", name=f"{name}_tibia", pos=_fmt(leg.a2, 0, 0))
-        _sub(
-            tibia,
-            "joint",
-            name=C.link_joint(name, 3),
-            type="hinge",
-            axis="0 -1 0",
-            range=_fmt(*leg.theta3_range),
-        )
-        # Foot centre at a31 along the link and a32 normal to it (A.3); link 3 frame at vartheta3=0.
-        _capsule_link(tibia, f"{name}_tibia", (leg.a31, 0, leg.a32), leg.tibia_mass, link_radius)
+        parent, pos, quat = torso, hip, _quat_z(psi)
+        for segment, j, axis, limits, end, mass in chain:
+            body = _sub(parent, "body", name=f"{name}_{segment}", pos=_fmt(*pos), quat=quat)
+            _sub(
+                body, "joint", name=C.link_joint(name, j), type="hinge", axis=_fmt(*axis), range=_fmt(*limits)
+            )
+            _capsule_link(body, f"{name}_{segment}", end, mass, link_radius)
+            parent, pos, quat = body, end, "1 0 0 0"
+        tibia = parent
         _sub(
             tibia,
             "geom",

@@ -462,7 +462,13 @@ class SimParams(_Validated):
         why="one solver iteration: fastest in MJX and reverse-differentiable",
     )
     ls_iterations: int = param(
-        4, unit="", lo=1, hi=50, source="chosen", why="few line-search steps (MJX speed advice)"
+        4,
+        unit="",
+        lo=1,
+        hi=50,
+        source="chosen",
+        why="few line-search steps (MJX speed advice); 2 is ~12 % faster in MJX but MJX and C MuJoCo "
+        "then differ 60x more over 1 s (0.2 mm vs 4 um), so 4",
     )
     solver: str = param(
         "newton",

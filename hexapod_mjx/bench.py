@@ -1,0 +1,388 @@
+"""Physics throughput of the hexapod: C MuJoCo, `mujoco.rollout`, batched MJX and `HexapodSim`.
+
+`run_benchmark` measures everything in one process on one model (`build_model(params)`), from
+the home keyframe, physics only: zero control, no controller, no sensor noise (except in the
+`HexapodSim.step` path, which is timed as users call it, sensors included). Every path simulates
+the same horizon of `steps_per_call` physics steps from the home pose and then starts again from
+it, so all paths see the same contact and joint-limit workload (with zero motor torque the robot
+sags and would eventually fall through the feet-only contacts).
+
+Paths:
+
+* ``native``: `mujoco.mj_step` on one thread, timed before and after the MJX section (mean).
+* ``native_rollout``: `mujoco.rollout` with one MjData per thread on all `os.cpu_count()` cores,
+  counted as total physics steps per second.
+* ``mjx``: `jax.jit(jax.vmap(step_n))`, step_n running `steps_per_call` `mjx.step` calls in a
+  `lax.scan`, for each batch size; env-steps/s = batch * steps_per_call * calls / time after a
+  warm-up call.
+* ``sim``: `HexapodSim.step` (motor model, delay line, sensors, NaN guard) at the best MJX batch,
+  one Python call per control step.
+
+`compile_s` is the first lower + compile of the batched MJX step, at the first batch size, with
+JAX's persistent compilation cache switched off for that measurement so it is a real compile.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime
+import importlib.metadata
+import math
+import os
+import platform
+import resource
+import sys
+import time
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from jax.experimental.compilation_cache import compilation_cache
+from mujoco import mjx
+from mujoco import rollout as mj_rollout
+
+from hexapod_mjx import constants as C
+from hexapod_mjx.model import build_model
+from hexapod_mjx.params import HexapodParams
+from hexapod_mjx.sim import HexapodSim
+
+DEFAULT_BATCH_SIZES = (1, 64, 256, 1024)
+DEFAULT_SECONDS = 2.0
+DEFAULT_STEPS_PER_CALL = 100
+# Initial states per `mujoco.rollout` call, per thread: enough chunks to balance the threads.
+ROLLOUT_STATES_PER_THREAD = 32
+_VERSION_PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "hexapod-mjx")
+
+
+def _as_float32(tree: Any) -> Any:
+    """Casts every floating-point leaf of a pytree to float32 (MJX promotes under x64)."""
+    return jax.tree_util.tree_map(
+        lambda x: x.astype(jnp.float32) if jnp.issubdtype(x.dtype, jnp.floating) else x, tree
+    )
+
+
+def _time_calls(fn: Callable[[], object], seconds: float) -> tuple[int, float]:
+    """Calls `fn` until `seconds` have passed (at least once); returns (calls, elapsed seconds)."""
+    calls = 0
+    start = time.perf_counter()
+    while True:
+        fn()
+        calls += 1
+        elapsed = time.perf_counter() - start
+        if elapsed >= seconds:
+            return calls, elapsed
+
+
+@contextlib.contextmanager
+def persistent_cache_disabled() -> Iterator[None]:
+    """Switches JAX's persistent compilation cache off inside the block, then restores it.
+
+    The cache memoizes whether it is in use, so it is reset on the way in and out.
+    """
+    previous = jax.config.jax_enable_compilation_cache
+    compilation_cache.reset_cache()
+    jax.config.update("jax_enable_compilation_cache", False)
+    try:
+        yield
+    finally:
+        jax.config.update("jax_enable_compilation_cache", previous)
+        compilation_cache.reset_cache()
+
+
+def _home_data(m: mujoco.MjModel) -> mujoco.MjData:
+    """An MjData at the home keyframe with derived quantities computed (zero control)."""
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, m.key(C.HOME_KEY).id)
+    mujoco.mj_forward(m, d)
+    return d
+
+
+def native_steps_per_s(m: mujoco.MjModel, seconds: float, horizon: int) -> float:
+    """Single-thread `mj_step` physics steps per second, restarting from home every `horizon` steps.
+
+    Args:
+      m: the compiled model (must have the home keyframe).
+      seconds: wall-clock timing window.
+      horizon: physics steps between restarts from the keyframe.
+
+    Returns:
+      Physics steps per second.
+    """
+    d = mujoco.MjData(m)
+    key = m.key(C.HOME_KEY).id
+
+    def episode() -> None:
+        mujoco.mj_resetDataKeyframe(m, d, key)
+        mujoco.mj_step(m, d, nstep=horizon)
+
+    episode()  # warm-up
+    calls, elapsed = _time_calls(episode, seconds)
+    return calls * horizon / elapsed
+
+
+def native_rollout_steps_per_s(
+    m: mujoco.MjModel, seconds: float, horizon: int, nthread: int, nbatch: int
+) -> float:
+    """Total physics steps per second of `mujoco.rollout` from `nbatch` home states on `nthread` threads.
+
+    Args:
+      m: the compiled model.
+      seconds: wall-clock timing window.
+      horizon: physics steps per rollout.
+      nthread: threads (one MjData each).
+      nbatch: initial states per rollout call.
+
+    Returns:
+      Physics steps (all rollouts together) per second.
+    """
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    nstate = mujoco.mj_stateSize(m, spec)
+    home = np.empty(nstate)
+    mujoco.mj_getState(m, _home_data(m), home, spec)
+    initial = np.tile(home, (nbatch, 1))
+    control = np.zeros((nbatch, horizon, m.nu))
+    state = np.empty((nbatch, horizon, nstate))
+    sensordata = np.empty((nbatch, horizon, m.nsensordata))
+    datas = [mujoco.MjData(m) for _ in range(nthread)]
+    with mj_rollout.Rollout(nthread=nthread) as pool:
+
+        def call() -> None:
+            pool.rollout(m, datas, initial, control, state=state, sensordata=sensordata)
+
+        call()  # warm-up
+        calls, elapsed = _time_calls(call, seconds)
+    if not np.all(np.isfinite(state)):
+        raise FloatingPointError("mujoco.rollout produced non-finite states")
+    return calls * nbatch * horizon / elapsed
+
+
+def _mjx_batched_step(m: mujoco.MjModel, horizon: int) -> tuple[Callable, mjx.Data]:
+    """The jitted, vmapped `horizon`-step MJX rollout and the unbatched home state (float32)."""
+    mx = _as_float32(mjx.put_model(m))
+    home = _as_float32(mjx.put_data(m, _home_data(m)))
+
+    def step_n(data: mjx.Data) -> mjx.Data:
+        def body(carry: mjx.Data, _: None) -> tuple[mjx.Data, None]:
+            # Keep the carry's dtypes: under jax_enable_x64 MJX promotes some arrays to 64 bits.
+            new = mjx.step(mx, carry)
+            return jax.tree_util.tree_map(lambda n, o: n.astype(o.dtype), new, carry), None
+
+        return jax.lax.scan(body, data, None, length=horizon)[0]
+
+    return jax.jit(jax.vmap(step_n)), home
+
+
+def _sim_control_steps_per_s(
+    params: HexapodParams, batch: int, seconds: float, horizon: int
+) -> dict[str, float]:
+    """Control steps per second of `HexapodSim.step` (zero current), one Python call per step."""
+    sim = HexapodSim(params)
+    n_ctrl = max(1, horizon // sim.n_substeps)  # about the same physics horizon as the MJX loop
+    start = sim.reset(jax.random.PRNGKey(0), batch)
+    current = jnp.zeros((batch, C.NUM_JOINTS), sim.dtype)
+    last: list[Any] = []
+
+    def episode() -> None:
+        state = start
+        for _ in range(n_ctrl):
+            state = sim.step(state, current)
+        jax.block_until_ready(state)
+        last[:] = [state]
+
+    t0 = time.perf_counter()
+    episode()  # warm-up, includes the compile
+    first_call_s = time.perf_counter() - t0
+    calls, elapsed = _time_calls(episode, seconds)
+    control = calls * n_ctrl * batch / elapsed
+    return {
+        "sim_control_steps_per_s": control,
+        "sim_physics_steps_per_s": control * sim.n_substeps,
+        "sim_first_call_s": first_call_s,
+        "sim_diverged": int(np.sum(np.asarray(last[0].diverged))),
+    }
+
+
+def _enum_name(value: Any, prefix: str) -> str:
+    """`mjSOL_NEWTON` -> `newton`."""
+    return value.name.removeprefix(prefix).lower()
+
+
+def _peak_rss_mb() -> float:
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return rss / 2**20 if sys.platform == "darwin" else rss / 1024  # bytes on macOS, KB on Linux
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def _versions() -> dict[str, str]:
+    versions = {}
+    for name in _VERSION_PACKAGES:
+        try:
+            versions[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            versions[name] = "not installed"
+    return versions
+
+
+def _check_arguments(batch_sizes: Sequence[int], seconds: float, steps_per_call: int) -> tuple[int, ...]:
+    sizes = tuple(batch_sizes)
+    if not sizes or any(isinstance(b, bool) or not isinstance(b, (int, np.integer)) or b < 1 for b in sizes):
+        raise ValueError(f"batch_sizes = {batch_sizes!r}; allowed: a non-empty sequence of integers >= 1")
+    if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not seconds > 0:
+        raise ValueError(f"seconds = {seconds!r}; allowed range: > 0 s")
+    if not math.isfinite(seconds):
+        raise ValueError(f"seconds = {seconds!r}; allowed range: finite, > 0 s")
+    if (
+        isinstance(steps_per_call, bool)
+        or not isinstance(steps_per_call, (int, np.integer))
+        or steps_per_call < 1
+    ):
+        raise ValueError(f"steps_per_call = {steps_per_call!r}; allowed range: integer >= 1")
+    return tuple(int(b) for b in sizes)
+
+
+def run_benchmark(
+    batch_sizes: Sequence[int] = DEFAULT_BATCH_SIZES,
+    seconds: float = DEFAULT_SECONDS,
+    params: HexapodParams | None = None,
+    *,
+    steps_per_call: int = DEFAULT_STEPS_PER_CALL,
+    log: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Measures physics throughput of C MuJoCo, `mujoco.rollout`, MJX and `HexapodSim` in one run.
+
+    Args:
+      batch_sizes: MJX batch sizes to time, in order; the first one gives `compile_s`.
+      seconds: wall-clock timing window of each measurement (s); ~2 s or more for stable numbers.
+      params: the robot; defaults to `HexapodParams()`.
+      steps_per_call: physics steps per MJX call (the `lax.scan` length) and the horizon after
+        which every path restarts from the home keyframe.
+      log: called with a progress line before each measurement (e.g. print to stderr).
+
+    Returns:
+      A JSON-serialisable dict: `native_steps_per_s`, `native_rollout_steps_per_s`,
+      `mjx_steps_per_s_by_batch` (batch size as a string key), `mjx_steps_per_s`, `mjx_best_batch`,
+      `ratio_mjx_to_native`, `ratio_mjx_to_native_rollout`, `compile_s`, `sim_control_steps_per_s`,
+      `sim_physics_steps_per_s`, `peak_rss_mb`, `machine`, `versions`, `date`, `model`, `settings`
+      and a few diagnostics.
+
+    Raises:
+      ValueError: an argument out of range.
+      FloatingPointError: a physics path produced non-finite states.
+    """
+    sizes = _check_arguments(batch_sizes, seconds, steps_per_call)
+    say = log or (lambda _msg: None)
+    params = params or HexapodParams()
+    m = build_model(params)
+    horizon = int(steps_per_call)
+    nthread = os.cpu_count() or 1
+    rollout_batch = ROLLOUT_STATES_PER_THREAD * nthread
+    started = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    t_start = time.perf_counter()
+
+    # C MuJoCo is timed before and after the MJX section and averaged, so slow drift of a shared
+    # machine does not bias the MJX / native ratio.
+    say("C MuJoCo: mj_step, one thread (1 of 2)")
+    native_runs = [native_steps_per_s(m, seconds, horizon)]
+
+    say(f"MJX: compiling the batched step at batch {sizes[0]} (persistent cache off)")
+    batched, home = _mjx_batched_step(m, horizon)
+    by_batch: dict[str, float] = {}
+    compile_s = lower_s = float("nan")
+    for i, batch in enumerate(sizes):
+        data = jax.tree_util.tree_map(lambda x, b=batch: jnp.broadcast_to(x, (b, *x.shape)), home)
+        t0 = time.perf_counter()
+        if i == 0:
+            with persistent_cache_disabled():
+                lowered = batched.lower(data)
+                lower_s = time.perf_counter() - t0
+                compiled = lowered.compile()
+            compile_s = time.perf_counter() - t0
+        else:
+            say(f"MJX: compiling batch {batch}")
+            compiled = batched.lower(data).compile()
+        out = jax.block_until_ready(compiled(data))  # warm-up
+        if not (np.all(np.isfinite(out.qpos)) and np.all(np.isfinite(out.qvel))):
+            raise FloatingPointError(f"MJX produced non-finite states at batch {batch}")
+        say(f"MJX: timing batch {batch}")
+        calls, elapsed = _time_calls(lambda c=compiled, d=data: jax.block_until_ready(c(d)), seconds)
+        by_batch[str(batch)] = batch * horizon * calls / elapsed
+        del compiled, out, data
+    best_batch = int(max(by_batch, key=by_batch.get))
+    mjx_best = by_batch[str(best_batch)]
+
+    say("C MuJoCo: mj_step, one thread (2 of 2)")
+    native_runs.append(native_steps_per_s(m, seconds, horizon))
+    native = sum(native_runs) / len(native_runs)
+    say(f"C MuJoCo: mujoco.rollout, {nthread} threads x {rollout_batch} states")
+    native_rollout = native_rollout_steps_per_s(m, seconds, horizon, nthread, rollout_batch)
+
+    say(f"HexapodSim.step at batch {best_batch}")
+    sim = _sim_control_steps_per_s(params, best_batch, seconds, horizon)
+
+    return {
+        "native_steps_per_s": round(native, 1),
+        "native_steps_per_s_runs": [round(v, 1) for v in native_runs],
+        "native_rollout_steps_per_s": round(native_rollout, 1),
+        "mjx_steps_per_s_by_batch": {k: round(v, 1) for k, v in by_batch.items()},
+        "mjx_steps_per_s": round(mjx_best, 1),
+        "mjx_best_batch": best_batch,
+        "ratio_mjx_to_native": round(mjx_best / native, 4),
+        "ratio_mjx_to_native_rollout": round(mjx_best / native_rollout, 4),
+        "compile_s": round(compile_s, 2),
+        "compile_lower_s": round(lower_s, 2),
+        "compile_batch": sizes[0],
+        "sim_control_steps_per_s": round(sim["sim_control_steps_per_s"], 1),
+        "sim_physics_steps_per_s": round(sim["sim_physics_steps_per_s"], 1),
+        "sim_physics_fraction_of_mjx": round(sim["sim_physics_steps_per_s"] / mjx_best, 4),
+        "sim_first_call_s": round(sim["sim_first_call_s"], 2),
+        "sim_batch": best_batch,
+        "sim_diverged": sim["sim_diverged"],
+        "peak_rss_mb": round(_peak_rss_mb(), 1),
+        "total_s": round(time.perf_counter() - t_start, 1),
+        "date": started,  # start of the run, UTC
+        "machine": {
+            "platform": platform.platform(),
+            "machine": platform.machine(),
+            "cpu_model": _cpu_model(),
+            "cpu_count": nthread,
+            "python": platform.python_version(),
+            "jax_backend": jax.default_backend(),
+            "jax_devices": [str(d) for d in jax.devices()],
+        },
+        "versions": _versions(),
+        "model": {
+            "nq": m.nq,
+            "nv": m.nv,
+            "nu": m.nu,
+            "contact_pairs": m.npair,
+            "timestep": float(m.opt.timestep),
+            "iterations": int(m.opt.iterations),
+            "ls_iterations": int(m.opt.ls_iterations),
+            "solver": _enum_name(mujoco.mjtSolver(m.opt.solver), "mjSOL_"),
+            "cone": _enum_name(mujoco.mjtCone(m.opt.cone), "mjCONE_"),
+            "integrator": _enum_name(mujoco.mjtIntegrator(m.opt.integrator), "mjINT_"),
+            "n_substeps": params.sim.n_substeps,
+        },
+        "settings": {
+            "batch_sizes": list(sizes),
+            "seconds": float(seconds),
+            "steps_per_call": horizon,
+            "rollout_threads": nthread,
+            "rollout_states": rollout_batch,
+            "dtype": "float32",
+            "ctrl": "zero",
+        },
+    }

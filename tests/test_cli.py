@@ -1,0 +1,238 @@
+"""The ``hexapod`` console command (info, bench argument handling) and a tiny benchmark run."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from jax.experimental.compilation_cache import compilation_cache
+
+from hexapod_mjx import bench, cli
+from hexapod_mjx.model import build_model, hexapod_mjcf
+from hexapod_mjx.params import HexapodParams, parameter_document, parameter_table
+
+
+def _line(text: str, label: str) -> str:
+    """The first output line that starts (after indentation) with `label`."""
+    for line in text.splitlines():
+        if line.strip().startswith(label):
+            return line
+    raise AssertionError(f"no line starting with {label!r} in:\n{text}")
+
+
+def _number(line: str, unit: str) -> float:
+    """The first number followed by `unit` in a line."""
+    match = re.search(r"([-+]?\d+(?:\.\d+)?) " + re.escape(unit), line)
+    assert match, f"no number with unit {unit!r} in {line!r}"
+    return float(match.group(1))
+
+
+# --- info ----------------------------------------------------------------------------------------
+def test_info_reports_the_thesis_mass_and_heights(capsys):
+    assert cli.main(["info"]) == 0
+    out = capsys.readouterr().out
+    total = _line(out, "total (model)")
+    assert "9.48 kg" in total
+    assert _number(total, "kg") == pytest.approx(mujoco.mj_getTotalmass(build_model()), abs=0.005)
+    assert "0.43 m" in _line(out, "retracted")
+    assert "0.60 m" in _line(out, "extended")
+    assert "0.90 kg" in _line(out, "leg module")
+    standing = _line(out, "standing")
+    assert _number(standing, "m,") == pytest.approx(0.515, abs=1e-3)  # robot top, home pose
+    assert "hip plane 0.295 m" in standing
+    assert "43 / 42 / 18" in _line(out, "nq / nv / nu")
+    assert "6" in _line(out, "contact pairs")
+    assert "n_substeps 2" in _line(out, "sim_dt / ctrl_dt")
+
+
+def test_info_resonances_match_the_leg_inertias():
+    params = HexapodParams()
+    res = cli.joint_resonances(params)
+    assert len(res) == 3
+    for r in res:
+        assert r["rotor_inertia"] == pytest.approx(params.actuator.armature, rel=1e-4)
+        assert r["stiffness"] == pytest.approx(100.0)
+        assert r["free_rotor_hz"] > r["held_rotor_hz"] > 0
+        assert r["held_rotor_hz"] == pytest.approx(
+            math.sqrt(r["stiffness"] / r["link_inertia"]) / (2 * math.pi)
+        )
+    # The knee sees only the tibia: a uniform rod about its end, m L^2 / 3 (plus the thin-rod radius term).
+    leg = params.leg
+    rod = leg.tibia_mass * (leg.a31**2 + leg.a32**2) / 3
+    assert res[2]["link_inertia"] == pytest.approx(rod, rel=0.02)
+    # The hip yaw and femur joints carry the femur and tibia too.
+    assert res[0]["link_inertia"] > res[2]["link_inertia"]
+    assert res[1]["link_inertia"] > res[2]["link_inertia"]
+
+
+def test_info_params_prints_the_parameter_document(capsys):
+    assert cli.main(["info", "--params"]) == 0
+    out = capsys.readouterr().out
+    assert out == parameter_document()
+    assert out.endswith(parameter_table(HexapodParams()))
+
+
+def test_info_xml_writes_the_generated_mjcf(tmp_path, capsys):
+    path = tmp_path / "hexapod.xml"
+    assert cli.main(["info", "--xml", str(path)]) == 0
+    text = path.read_text(encoding="utf-8")
+    assert text == hexapod_mjcf()
+    model = mujoco.MjModel.from_xml_path(str(path))
+    assert (model.nq, model.nv, model.nu, model.npair) == (43, 42, 18, 6)
+    assert str(path) in capsys.readouterr().err
+
+
+# --- bench arguments -----------------------------------------------------------------------------
+@pytest.mark.parametrize("bad", ["0", "abc", "1,-4", "64,,256", "", "1.5"])
+def test_bench_rejects_a_bad_batch_list_naming_the_option(bad, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["bench", "--batch-sizes", bad])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "argument --batch-sizes" in err
+    assert repr(bad) in err
+
+
+@pytest.mark.parametrize("bad", ["0", "-1", "nan", "inf", "fast"])
+def test_bench_rejects_bad_seconds(bad, capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["bench", "--seconds", bad])
+    assert "argument --seconds" in capsys.readouterr().err
+
+
+def test_bench_rejects_an_unknown_solver(capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["bench", "--solver", "pgs"])
+    assert "--solver" in capsys.readouterr().err
+
+
+def test_bench_parses_good_arguments():
+    args = cli.build_parser().parse_args(["bench", "--batch-sizes", "1, 64,256", "--seconds", "0.5"])
+    assert args.batch_sizes == (1, 64, 256)
+    assert args.seconds == 0.5
+    defaults = cli.build_parser().parse_args(["bench"])
+    assert defaults.batch_sizes is None and defaults.seconds is None and defaults.json is None
+
+
+def test_bench_help_defaults_are_the_benchmark_defaults():
+    assert cli.BENCH_DEFAULT_BATCH_SIZES == ",".join(str(b) for b in bench.DEFAULT_BATCH_SIZES)
+    assert cli.BENCH_DEFAULT_SECONDS == bench.DEFAULT_SECONDS
+
+
+def test_bench_prints_and_writes_the_results(monkeypatch, tmp_path, capsys):
+    calls = []
+
+    def fake_run_benchmark(**kwargs):
+        calls.append(kwargs)
+        print("Failed to import warp")  # what mujoco.mjx prints on import: must not reach stdout
+        return {"native_steps_per_s": 1.5, "mjx_steps_per_s_by_batch": {"2": 3.0}}
+
+    monkeypatch.setattr(bench, "run_benchmark", fake_run_benchmark)
+    path = tmp_path / "bench.json"
+    argv = ["bench", "--json", str(path), "--batch-sizes", "2,3", "--seconds", "0.25", "--solver", "cg"]
+    assert cli.main(argv) == 0
+    (kwargs,) = calls
+    assert kwargs["batch_sizes"] == (2, 3)
+    assert kwargs["seconds"] == 0.25
+    assert kwargs["params"].sim.solver == "cg"
+    captured = capsys.readouterr()
+    assert json.loads(captured.out) == json.loads(path.read_text()) == fake_run_benchmark()
+    assert "warp" in captured.err
+
+
+def test_run_benchmark_rejects_bad_arguments():
+    with pytest.raises(ValueError, match="batch_sizes"):
+        bench.run_benchmark(batch_sizes=(0,))
+    with pytest.raises(ValueError, match="batch_sizes"):
+        bench.run_benchmark(batch_sizes=())
+    with pytest.raises(ValueError, match="seconds"):
+        bench.run_benchmark(seconds=0)
+    with pytest.raises(ValueError, match="steps_per_call"):
+        bench.run_benchmark(steps_per_call=0)
+
+
+# --- benchmark internals -------------------------------------------------------------------------
+def test_persistent_cache_disabled_really_bypasses_the_cache(tmp_path):
+    names = (
+        "jax_compilation_cache_dir",
+        "jax_persistent_cache_min_compile_time_secs",
+        "jax_persistent_cache_min_entry_size_bytes",
+        "jax_enable_compilation_cache",
+    )
+    saved = {n: getattr(jax.config, n) for n in names}
+    compilation_cache.reset_cache()
+    jax.config.update("jax_compilation_cache_dir", str(tmp_path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_enable_compilation_cache", True)
+    x = np.arange(3.0, dtype=np.float32)  # numpy: creating it compiles nothing
+    try:
+        with bench.persistent_cache_disabled():
+            jax.jit(lambda v: jnp.sin(v) * 3.25 + 0.125).lower(x).compile()
+        assert not list(tmp_path.iterdir())
+        assert jax.config.jax_enable_compilation_cache is True
+        jax.jit(lambda v: jnp.cos(v) * 2.75 - 0.375).lower(x).compile()
+        assert list(tmp_path.iterdir())
+    finally:
+        for n, v in saved.items():
+            jax.config.update(n, v)
+        compilation_cache.reset_cache()
+
+
+def test_native_rollout_counts_all_threads_steps():
+    m = build_model()
+    single = bench.native_steps_per_s(m, seconds=0.2, horizon=20)
+    pooled = bench.native_rollout_steps_per_s(m, seconds=0.2, horizon=20, nthread=1, nbatch=4)
+    assert single > 0 and pooled > 0
+    # Same physics on one thread: within a factor of 3 of each other.
+    assert 1 / 3 < pooled / single < 3
+
+
+@pytest.mark.filterwarnings("ignore:scatter inputs have incompatible types:FutureWarning")  # MJX under x64
+def test_run_benchmark_tiny_returns_every_number():
+    r = bench.run_benchmark(batch_sizes=(1, 2), seconds=0.1, steps_per_call=10)
+    positive = [
+        "native_steps_per_s",
+        "native_rollout_steps_per_s",
+        "mjx_steps_per_s",
+        "ratio_mjx_to_native",
+        "ratio_mjx_to_native_rollout",
+        "compile_s",
+        "sim_control_steps_per_s",
+        "sim_physics_steps_per_s",
+        "peak_rss_mb",
+    ]
+    for key in positive:
+        assert math.isfinite(r[key]) and r[key] > 0, (key, r[key])
+    runs = r["native_steps_per_s_runs"]
+    assert len(runs) == 2 and all(v > 0 for v in runs)
+    assert r["native_steps_per_s"] == pytest.approx(sum(runs) / 2, rel=1e-4)
+    assert set(r["mjx_steps_per_s_by_batch"]) == {"1", "2"}
+    assert all(v > 0 for v in r["mjx_steps_per_s_by_batch"].values())
+    assert r["mjx_steps_per_s"] == max(r["mjx_steps_per_s_by_batch"].values())
+    assert r["mjx_steps_per_s_by_batch"][str(r["mjx_best_batch"])] == r["mjx_steps_per_s"]
+    assert r["ratio_mjx_to_native"] == pytest.approx(r["mjx_steps_per_s"] / r["native_steps_per_s"], rel=1e-3)
+    assert r["ratio_mjx_to_native_rollout"] == pytest.approx(
+        r["mjx_steps_per_s"] / r["native_rollout_steps_per_s"], rel=1e-3
+    )
+    assert r["sim_physics_steps_per_s"] == pytest.approx(2 * r["sim_control_steps_per_s"], rel=1e-3)
+    assert r["sim_batch"] == r["mjx_best_batch"] and r["sim_diverged"] == 0
+    assert r["compile_s"] >= r["compile_lower_s"] > 0
+    assert set(r["versions"]) >= {"jax", "jaxlib", "mujoco", "mujoco-mjx"}
+    assert all(v != "not installed" for k, v in r["versions"].items() if k != "hexapod-mjx")
+    assert r["machine"]["cpu_count"] >= 1
+    model = r["model"]
+    assert (model["nq"], model["nv"], model["solver"]) == (43, 42, "newton")
+    sim = HexapodParams().sim
+    assert (model["iterations"], model["ls_iterations"], model["timestep"]) == (
+        sim.iterations,
+        sim.ls_iterations,
+        sim.sim_dt,
+    )
+    assert np.datetime64(r["date"].replace("+00:00", ""))  # ISO 8601
+    json.dumps(r)  # serialisable
