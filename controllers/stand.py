@@ -17,13 +17,13 @@ import numpy as np
 
 from hexapod_mjx import actuator, frames, kinematics
 from hexapod_mjx.controllers.force_distribution import distribute_wrench
-from hexapod_mjx.params import HexapodParams, _Validated, param
+from hexapod_mjx.params import HexapodParams, Validated, param
 
 GRAVITY = 9.81
 
 
 @dataclass(frozen=True)
-class HoldGains(_Validated):
+class HoldGains(Validated):
     """Motor-side PD gains at the joint side (torque per motor angle error)."""
 
     kp: float = param(

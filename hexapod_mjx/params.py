@@ -72,7 +72,7 @@ def _check_value(owner: str, name: str, value: Any, meta: dict) -> None:
             raise ValueError(f"{where} = {value!r} {meta['unit']}; allowed range: {_range_text(meta)}")
 
 
-class _Validated:
+class Validated:
     """Mixin: checks every field against its metadata after construction."""
 
     def __post_init__(self) -> None:
@@ -86,7 +86,7 @@ class _Validated:
 
 
 @dataclass(frozen=True)
-class BodyParams(_Validated):
+class BodyParams(Validated):
     """The torso: a cylinder holding the 18 motors, electronics and the leg roots."""
 
     mass: float = param(
@@ -128,7 +128,7 @@ class BodyParams(_Validated):
 
 
 @dataclass(frozen=True)
-class LegParams(_Validated):
+class LegParams(Validated):
     """One 3-DOF leg (DH frames of Fig. 4.2b / appendix A); all six are identical."""
 
     a1: float = param(
@@ -241,7 +241,7 @@ class LegParams(_Validated):
 
 
 @dataclass(frozen=True)
-class ActuatorParams(_Validated):
+class ActuatorParams(Validated):
     """The series elastic actuator of every joint (eq. 4.13, 4.14, 7.7), motor to joint."""
 
     gear_ratio: float = param(
@@ -349,7 +349,7 @@ class ActuatorParams(_Validated):
 
 
 @dataclass(frozen=True)
-class SensorParams(_Validated):
+class SensorParams(Validated):
     """Encoders and the CHR-6d IMU (thesis ch. 3)."""
 
     joint_encoder_counts: int = param(
@@ -381,7 +381,7 @@ class SensorParams(_Validated):
 
 
 @dataclass(frozen=True)
-class ContactParams(_Validated):
+class ContactParams(Validated):
     """Foot-floor contact pairs (spheres against the plane or height field)."""
 
     friction: float = param(
@@ -406,7 +406,7 @@ class ContactParams(_Validated):
 
 
 @dataclass(frozen=True)
-class TerrainParams(_Validated):
+class TerrainParams(Validated):
     """The floor: a plane, or a height field generated from a seed."""
 
     kind: str = param(
@@ -432,7 +432,7 @@ class TerrainParams(_Validated):
 
 
 @dataclass(frozen=True)
-class SimParams(_Validated):
+class SimParams(Validated):
     """Integration and solver settings, tuned for MJX speed (issue: few iterations, no eulerdamp)."""
 
     sim_dt: float = param(
@@ -500,7 +500,7 @@ class SimParams(_Validated):
 
 
 @dataclass(frozen=True)
-class PoseParams(_Validated):
+class PoseParams(Validated):
     """The home (standing) pose, given as a foot position in each leg's root frame."""
 
     standing_height: float = param(
@@ -523,7 +523,7 @@ class PoseParams(_Validated):
 
 
 @dataclass(frozen=True)
-class HexapodParams(_Validated):
+class HexapodParams(Validated):
     """Everything needed to generate the MJCF and run the simulation."""
 
     body: BodyParams = field(default_factory=BodyParams)
