@@ -15,11 +15,10 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from hexapod_mjx import actuator, frames, kinematics
+from hexapod_mjx import actuator, frames
+from hexapod_mjx.controllers import body_control
 from hexapod_mjx.controllers.force_distribution import distribute_wrench
 from hexapod_mjx.params import HexapodParams, Validated, param
-
-GRAVITY = 9.81
 
 
 @dataclass(frozen=True)
@@ -47,19 +46,22 @@ class HoldReference(NamedTuple):
 def home_hold_reference(params: HexapodParams, xp: Any = np) -> HoldReference:
     """The static hold of the home pose on flat ground with all six feet down."""
     q = xp.broadcast_to(xp.asarray(params.home_dynamic_angles()), (6, 3))
-    feet = frames.foot_positions_in_body(q, params, xp)
-    weight = params.total_mass * GRAVITY
-    wrench = xp.asarray([0.0, 0.0, weight, 0.0, 0.0, 0.0])
-    forces = distribute_wrench(feet, xp.ones(6, dtype=bool), wrench, xp)  # eq. 4.24, world = body
-    torques = kinematics.joint_torques_from_foot_force(
-        q, frames.body_to_leg(forces, xp), params.leg.geometry, xp
+    zero = xp.zeros(())
+    level = xp.zeros(2)
+    # eq. 7.5 at rest: only the weight; shared by the six feet (eq. 4.24)
+    wrench = body_control.body_wrench(
+        zero, zero, level, level, level, zero, params.total_mass, body_control.BodyControlParams(), xp
     )
+    forces = distribute_wrench(
+        frames.foot_positions_in_body(q, params, xp), xp.ones(6, dtype=bool), wrench, xp
+    )
+    motor_torque = body_control.stance_motor_torques(q, forces, level, params, xp)  # eq. 4.25-4.26
     stiffness = xp.asarray(params.actuator.spring_stiffness)
-    deflection = torques / stiffness  # eq. 4.14: q - phi = tau / k_s
+    deflection = -motor_torque / stiffness  # eq. 4.14: q - phi = tau / k_s
     return HoldReference(
         motor_angle=(q - deflection).reshape(-1),
-        feedforward_torque=(-torques).reshape(-1),
-        joint_torque=torques.reshape(-1),
+        feedforward_torque=motor_torque.reshape(-1),
+        joint_torque=(-motor_torque).reshape(-1),
     )
 
 
