@@ -31,10 +31,14 @@ class BodyControlParams(Validated):
         150.0, unit="N s/m", lo=0.0, source="chosen", why="damping ratio ~0.45 of that mode"
     )
     k_roll_pitch: float = param(
-        40.0, unit="N m/rad", lo=0.0, source="chosen", why="~3 Hz roll/pitch mode (inertia ~0.1 kg m^2)"
+        100.0,
+        unit="N m/rad",
+        lo=0.0,
+        source="chosen",
+        why="~5 Hz roll/pitch mode (inertia ~0.1 kg m^2); 40 let 4 of 64 tripod walkers pitch past 0.05 rad",
     )
     b_roll_pitch: float = param(
-        2.0, unit="N m s/rad", lo=0.0, source="chosen", why="damping ratio ~0.5 of that mode"
+        5.0, unit="N m s/rad", lo=0.0, source="chosen", why="damping ratio ~0.8 of that mode"
     )
     b_velocity: float = param(
         0.0,

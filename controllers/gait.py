@@ -75,7 +75,13 @@ class GaitParams(Validated):
         0.5, unit="-", lo=0.0, hi=1.0, lo_open=True, hi_open=True, source="thesis 5.1", why="initial beta"
     )
     step_height: float = param(
-        0.04, unit="m", lo=0.0, hi=0.15, source="chosen", why="zeta_h; above the 3 cm height-field roughness"
+        0.03,
+        unit="m",
+        lo=0.0,
+        hi=0.15,
+        source="chosen",
+        why="zeta_h; 64 tripod walkers at 0.12 m/s, 20 s: 0.03 m keeps roll/pitch within 0.034 rad, "
+        "0.04 m saturates joint 2 more and peaks at 0.07 rad, 0.06 m at 0.14 rad",
     )
     command_time_constant: float = param(
         0.3, unit="s", lo=0.0, hi=10.0, lo_open=True, source="chosen", why="filter of (vx, vy, yaw_rate)"

@@ -248,6 +248,43 @@ def _run_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+# --- walk ----------------------------------------------------------------------------------------
+def _add_walk_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--gait", choices=("tripod", "wave", "ripple"), default="tripod")
+    parser.add_argument("--speed", type=float, default=0.12, metavar="M/S", help="forward speed command")
+    parser.add_argument(
+        "--direction", type=float, default=0.0, metavar="RAD", help="walking heading in the body frame"
+    )
+    parser.add_argument("--yaw-rate", type=float, default=0.0, metavar="RAD/S")
+    parser.add_argument("--seconds", type=positive_float_arg, default=20.0, metavar="S")
+    parser.add_argument("--batch", type=batch_sizes_arg, default=(64,), metavar="N", help="robots")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", metavar="FILE", help="also write the metrics to FILE")
+
+
+def _run_walk(args: argparse.Namespace) -> int:
+    with contextlib.redirect_stdout(sys.stderr):
+        from hexapod_mjx.controllers import gait, walking
+        from hexapod_mjx.eval.walk import Segment, walk_rollout
+
+        ctrl = walking.WalkingController(gait=gait.GaitParams(pattern=args.gait, **_gait_duty(args.gait)))
+        vx, vy = args.speed * math.cos(args.direction), args.speed * math.sin(args.direction)
+        segment = Segment(0.0, vx=vx, vy=vy, yaw_rate=args.yaw_rate)
+        metrics, _ = walk_rollout(ctrl, [segment], args.seconds, args.batch[0], args.seed)
+    text = json.dumps(metrics, indent=2) + "\n"
+    sys.stdout.write(text)
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as f:
+            f.write(text)
+    return 0 if metrics["falls"] == 0 else 1
+
+
+def _gait_duty(pattern: str) -> dict[str, float]:
+    from hexapod_mjx.controllers.gait import gait_preset
+
+    return {"duty_factor": float(gait_preset(pattern)[1])}
+
+
 COMMANDS: list[Command] = [
     Command(
         "info",
@@ -257,6 +294,12 @@ COMMANDS: list[Command] = [
     ),
     Command(
         "bench", "benchmark C MuJoCo vs batched MJX physics throughput", _add_bench_arguments, _run_bench
+    ),
+    Command(
+        "walk",
+        "walk a batch of robots with the thesis controller, print metrics",
+        _add_walk_arguments,
+        _run_walk,
     ),
 ]
 
