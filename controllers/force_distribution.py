@@ -1,25 +1,19 @@
 """Force distribution over the legs on the ground (thesis section 4.4, eq. 4.17-4.24).
 
-The body wrench W = [F; M] equals J_FM f for the stacked foot forces f (eq. 4.23). The thesis
-takes the minimum-norm solution f = J_FM^+ W (eq. 4.24, the SVD pseudo-inverse of its Eigen
-implementation, 6.2.2), which spreads the load evenly; legs off the ground get zero columns.
+The body wrench W = [F; M] equals J_FM f for the stacked foot forces f (eq. 4.23); the thesis
+takes the minimum-norm f = J_FM^+ W (eq. 4.24, SVD in its Eigen code, 6.2.2). Extensions for a
+smooth swing/stance hand-over and the "additional constraints" 4.4 mentions:
 
-Two extensions, for a smooth swing/stance hand-over and for the "additional constraints" that
-4.4 mentions:
+* `distribute_wrench_weighted`: leg weights w_k in [0, 1]; argmin sum_k |f_k|^2 / w_k s.t.
+  J_FM f = W, Tikhonov-regularized so w = 0 legs and rank-deficient stance sets stay finite.
+* `distribute_wrench_friction`: that cost as a penalty next to ||J_FM f - W||^2, every foot force
+  in its friction cone; fixed-iteration ADMM warm-started from the weighted solution.
 
-* `distribute_wrench_weighted`: per-leg weights w_k in [0, 1] (1 stance, 0 swing); minimizes
-  sum_k |f_k|^2 / w_k subject to J_FM f = W, i.e. f = D J^T (J D J^T)^-1 W with D = diag(w),
-  regularized (Tikhonov) so that w = 0 legs and rank-deficient stance sets stay finite.
-* `distribute_wrench_friction`: the same cost as a penalty next to ||J_FM f - W||^2, with every
-  foot force in its friction cone, solved by a fixed number of ADMM steps warm-started from the
-  weighted solution (a fixed point when that already lies in the cones).
-
-Moment rows are divided by the RMS foot distance ell (a unit change, N m -> N), which makes
-J J^T better conditioned (condition number ~10 instead of ~30 for six feet); the constrained
-minimum-norm solution does not depend on it. Written once against an array namespace ``xp``
-(numpy or jax.numpy): no value-dependent Python branching and fixed iteration counts, so jit,
-vmap and grad apply; `fixed_loop` runs the iterations as ``lax.fori_loop`` under jax.numpy (one
-compiled body, ~1 s to compile instead of ~10 s unrolled) and as a Python loop under numpy.
+Moment rows are divided by the RMS foot distance ell (N m -> N): J J^T is better conditioned
+(~10 instead of ~30 for six feet) and the constrained minimum-norm solution does not change.
+Written once against an array namespace ``xp`` (numpy or jax.numpy), no value-dependent Python
+branching, fixed iteration counts: jit, vmap and grad apply. `fixed_loop` runs iterations as
+``lax.fori_loop`` under jax.numpy (compiles in ~1 s, unrolled ~10 s) and as a Python loop else.
 """
 
 from __future__ import annotations
@@ -60,23 +54,22 @@ def wrench_matrix(foot_positions: Any, in_contact: Any, xp: Any = np) -> Any:
 def distribute_wrench(foot_positions: Any, in_contact: Any, wrench: Any, xp: Any = np) -> Any:
     """Foot forces f = J_FM^+ W (eq. 4.24), shape (..., 6, 3); zero for legs in the air.
 
+    Computed by `distribute_wrench_weighted` (a 6 x 6 solve, differentiable where the SVD of a
+    symmetric stance is not), so in_contact may be weights in [0, 1]; equal to the pseudo-inverse
+    for >= 3 non-collinear stance feet (relative 1e-11).
+
     Args:
       foot_positions: (..., 6, 3) foot positions relative to the body centre.
-      in_contact: (..., 6) contact flags.
+      in_contact: (..., 6) contact flags or weights.
       wrench: (..., 6) body wrench [F; M] the feet must provide (eq. 4.23).
       xp: array namespace.
     """
-    j_fm = wrench_matrix(foot_positions, in_contact, xp)
-    forces = xp.einsum("...ij,...j->...i", xp.linalg.pinv(j_fm), wrench)
-    return forces.reshape(foot_positions.shape)
+    return distribute_wrench_weighted(foot_positions, in_contact, wrench, xp=xp)
 
 
 def fixed_loop(n: int, body: Callable[[Any], Any], carry: Any, xp: Any = np) -> Any:
-    """carry = body(carry), n times (n a Python int): ``lax.fori_loop`` under jax.numpy, else a loop.
-
-    The only place the namespace is inspected; the trip count is static, so reverse-mode
-    differentiation works (fori_loop lowers to scan).
-    """
+    """carry = body(carry) n times: ``lax.fori_loop`` (static trip count, reverse-differentiable)
+    under jax.numpy, a Python loop otherwise; the one place the namespace is inspected."""
     if getattr(xp, "__name__", "") == "jax.numpy":
         from jax import lax
 
@@ -94,12 +87,15 @@ def _rmatvec(a: Any, v: Any, xp: Any) -> Any:
     return xp.einsum("...ij,...i->...j", a, v)
 
 
-def _scaled_system(foot_positions: Any, wrench: Any, xp: Any) -> tuple[Any, Any]:
-    """S J_FM (all six legs, unmasked) and S W with S = diag(1, 1, 1, 1/ell, 1/ell, 1/ell)."""
+def _scaled_system(foot_positions: Any, weights: Any, wrench: Any, xp: Any) -> tuple[Any, Any, Any]:
+    """S J_FM (all legs, unmasked), weights and S W, S = diag(1, 1, 1, 1/ell, 1/ell, 1/ell), broadcast."""
     ell = xp.sqrt(xp.mean(xp.sum(foot_positions**2, axis=-1), axis=-1) + 1e-12)[..., None]
     scale = xp.concatenate([xp.ones_like(ell)] * 3 + [1 / ell] * 3, axis=-1)
-    j_fm = wrench_matrix(foot_positions, xp.ones(foot_positions.shape[:-1]), xp)
-    return j_fm * scale[..., :, None], xp.asarray(wrench, dtype=j_fm.dtype) * scale
+    js = wrench_matrix(foot_positions, xp.ones(foot_positions.shape[:-1]), xp) * scale[..., :, None]
+    w, ws = xp.asarray(weights, dtype=js.dtype), xp.asarray(wrench, dtype=js.dtype) * scale
+    batch = np.broadcast_shapes(js.shape[:-2], w.shape[:-1], ws.shape[:-1])
+    bc = xp.broadcast_to
+    return bc(js, batch + (6, 18)), bc(w, batch + (6,)), bc(ws, batch + (6,))
 
 
 def _regularization(js: Any, w: Any, rcond: float | None, xp: Any) -> Any:
@@ -109,11 +105,31 @@ def _regularization(js: Any, w: Any, rcond: float | None, xp: Any) -> Any:
     return rcond * (xp.sum(w * block_sq, axis=-1) / 6 + 1e-9)
 
 
+def _safe_sqrt(x: Any, xp: Any) -> Any:
+    """sqrt(max(x, 0)) with a zero (not infinite) gradient at 0 (double-where)."""
+    positive = x > 0
+    return xp.where(positive, xp.sqrt(xp.where(positive, x, 1.0)), 0.0)
+
+
+def _safe_norm(v: Any, xp: Any) -> Any:
+    """|v| over the last axis with a finite gradient at v = 0."""
+    return _safe_sqrt(xp.sum(v * v, axis=-1), xp)
+
+
 def _weighted_solve(js: Any, w: Any, ws: Any, reg: Any, xp: Any) -> Any:
-    """argmin ||js f - ws||^2 + reg sum_k |f_k|^2 / w_k = D js^T (js D js^T + reg I)^-1 ws, (..., 18)."""
-    d = xp.repeat(w, 3, axis=-1)[..., None, :]  # diag(D), (..., 1, 18)
-    a = xp.einsum("...ik,...jk->...ij", js * d, js) + reg[..., None, None] * xp.eye(6, dtype=js.dtype)
-    return d[..., 0, :] * _rmatvec(js, xp.linalg.solve(a, ws[..., None])[..., 0], xp)
+    """argmin ||js f - ws||^2 + reg sum_k |f_k|^2 / w_k = D js^T (js D js^T + reg I)^-1 ws, (..., 18).
+
+    With A = js D^1/2, QR of the stacked [A^T; reg^1/2 I] = Q R gives A A^T + reg I = R^T R and
+    the solution D^1/2 Q_top R^-T ws: no normal equations, so a wrench component the feet cannot
+    reach (rank-deficient set) is amplified by eps_mach / reg^1/2, not eps_mach / reg.
+    """
+    root = xp.repeat(_safe_sqrt(w, xp), 3, axis=-1)  # D^1/2, zero gradient at w = 0
+    eye = xp.broadcast_to(xp.eye(6, dtype=js.dtype), js.shape[:-2] + (6, 6))
+    stacked = xp.concatenate(
+        [xp.swapaxes(js * root[..., None, :], -1, -2), xp.sqrt(reg)[..., None, None] * eye], -2
+    )
+    q, r = xp.linalg.qr(stacked)
+    return root * _matvec(q[..., :18, :], xp.linalg.solve(xp.swapaxes(r, -1, -2), ws[..., None])[..., 0], xp)
 
 
 def distribute_wrench_weighted(
@@ -121,15 +137,13 @@ def distribute_wrench_weighted(
 ) -> Any:
     """Weighted minimum-norm forces: argmin sum_k |f_k|^2 / w_k s.t. J_FM f = W (eq. 4.23), (..., 6, 3).
 
-    With D = diag(w_k) the solution is f = D J^T (J D J^T + eps I)^-1 W (J, W moment-scaled,
-    module docstring), the exact minimizer of ||J f - W||^2 + eps sum_k |f_k|^2 / w_k with the
-    Tikhonov term eps = rcond (tr(J D J^T) / 6 + 1e-9). It keeps every case finite: w = 0 legs carry
-    exactly zero force, all-zero weights give f = 0, and rank-deficient stance sets (two feet,
-    collinear feet) give the least-squares solution in the scaled metric. f is a smooth (rational)
-    function of w >= 0. For w in {0, 1} and at least three non-collinear stance feet it is J_FM^+ W
-    of eq. 4.24 up to a relative error ~eps / lambda_min(J D J^T) (~1e-11 in float64, measured in
-    tests/test_force_distribution.py). Lifting the last foot that keeps the set full-rank hands
-    over only at w ~ eps: the remaining feet cannot carry the wrench.
+    f = D J^T (J D J^T + eps I)^-1 W, D = diag(w_k), J and W moment-scaled: the exact minimizer of
+    ||J f - W||^2 + eps sum_k |f_k|^2 / w_k, eps = rcond (tr(J D J^T) / 6 + 1e-9). Finite always:
+    w = 0 legs carry exactly zero, all-zero weights give f = 0, rank-deficient stance sets (two or
+    collinear feet) the least-squares solution in the scaled metric. Smooth (rational) in w >= 0.
+    For w in {0, 1} and >= 3 non-collinear stance feet it is J_FM^+ W (eq. 4.24) to a relative
+    ~eps / lambda_min(J D J^T), ~1e-11 in float64. Lifting a foot whose loss leaves a
+    rank-deficient set hands over only near w ~ eps: the other feet cannot carry the wrench.
 
     Args:
       foot_positions: (..., 6, 3) foot positions relative to the body centre (frame of W).
@@ -138,16 +152,8 @@ def distribute_wrench_weighted(
       rcond: relative regularization; None: 100 x the machine epsilon of the dtype.
       xp: array namespace.
     """
-    js, ws = _scaled_system(foot_positions, wrench, xp)
-    w = xp.asarray(weights, dtype=js.dtype)
-    return _weighted_solve(js, w, ws, _regularization(js, w, rcond, xp), xp).reshape(foot_positions.shape)
-
-
-def _safe_norm(v: Any, xp: Any) -> Any:
-    """|v| over the last axis with a finite gradient at v = 0 (double-where)."""
-    sq = xp.sum(v * v, axis=-1)
-    positive = sq > 0
-    return xp.where(positive, xp.sqrt(xp.where(positive, sq, 1.0)), 0.0)
+    js, w, ws = _scaled_system(foot_positions, weights, wrench, xp)
+    return _weighted_solve(js, w, ws, _regularization(js, w, rcond, xp), xp).reshape(w.shape + (3,))
 
 
 def project_friction_cone(forces: Any, mu: Any, normal: Any, f_min: Any = 0.0, xp: Any = np) -> Any:
@@ -186,34 +192,30 @@ def distribute_wrench_friction(
 ) -> Any:
     """Foot forces inside the friction cones that best produce W, (..., 6, 3).
 
-    Minimizes ||J f - W||^2 + eps sum_k |f_k|^2 / w_k (J, W moment-scaled; eps as in
-    `distribute_wrench_weighted`) subject to |f_t,k| <= mu f_n,k and f_n,k >= f_min w_k, with
-    f_n = f . normal, the ground reaction on the foot. Over-relaxed ADMM on f = z, z in the cones:
-    the f-step is a direct solve (Woodbury on a 6 x 6 matrix, factored once), so the badly
-    conditioned least-squares part costs nothing in convergence; the z-step is
-    `project_friction_cone`. A w = 0 leg gets exactly zero force. It starts from the projected
-    weighted solution and returns z, so every output lies in the cones; when the weighted solution
-    is already inside them it is a fixed point and comes back unchanged. Accepted residual
-    (measured in tests/test_force_distribution.py, default 200 iterations, float64): a wrench the
-    cones admit is reproduced to ~1e-8 relative; one they do not is met in least squares, within
-    ~2e-4 |W| of the optimal residual (residual-optimality gap; the worst cases are the nearly
-    feasible ones).
+    Minimizes ||J f - W||^2 + eps sum_k |f_k|^2 / w_k (J, W moment-scaled, eps of
+    `distribute_wrench_weighted`) s.t. |f_t,k| <= mu f_n,k and f_n,k >= f_min w_k, f_n = f . normal
+    (the ground reaction on the foot). Over-relaxed ADMM on f = z, z in the cones: the f-step is a
+    direct solve (Woodbury, a 6 x 6 inverse formed once), so the ill-conditioned least squares does
+    not slow it (FISTA still left 1e-3 relative residual after 1000 steps); the z-step is
+    `project_friction_cone`. w = 0 legs get exactly zero force. It starts from the projected
+    weighted solution and returns z: every output lies in the cones, and a weighted solution
+    already inside them is a fixed point (returned unchanged). Accepted residual, 200 iterations,
+    float64 (tests/test_force_distribution.py): cone-admissible wrenches median 1e-14 relative,
+    worst 3e-8 of 300; others are met in least squares, median 1e-10 |W| above the optimal
+    residual, worst ~1e-3 |W| of 84 (near-degenerate optima with unloaded feet).
 
     Args:
-      foot_positions: (..., 6, 3) foot positions relative to the body centre (frame of W).
-      weights: (..., 6) leg weights in [0, 1].
-      wrench: (..., 6) body wrench [F; M].
+      foot_positions, weights, wrench: as in `distribute_wrench_weighted`.
       mu: friction coefficient, scalar or (..., 6).
       normal: ground normal, (3,) or (..., 6, 3), same frame.
       iterations: fixed number of ADMM steps.
       f_min: minimum normal force of a w = 1 leg (N); a leg of weight w gets f_min w.
-      rcond: relative regularization of the minimum-norm term (see `distribute_wrench_weighted`).
-      rho: ADMM penalty (dimensionless in the scaled units; 0.3 measured best of 0.03-3).
+      rcond: relative regularization (see `distribute_wrench_weighted`).
+      rho: ADMM penalty, in the scaled units (0.3: best worst case of 0.1-1 in the tests' cases).
       relax: over-relaxation factor in (0, 2).
       xp: array namespace.
     """
-    js, ws = _scaled_system(foot_positions, wrench, xp)
-    w = xp.asarray(weights, dtype=js.dtype)
+    js, w, ws = _scaled_system(foot_positions, weights, wrench, xp)
     mu = xp.broadcast_to(xp.asarray(mu, dtype=js.dtype), w.shape)
     shape, flat = js.shape[:-2] + (6, 3), js.shape[:-2] + (18,)
     reg = _regularization(js, w, rcond, xp)
