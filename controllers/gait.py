@@ -25,14 +25,13 @@ with ``jax.vmap``). State and command are NamedTuples: JAX pytrees without impor
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
 
 from hexapod_mjx import frames
-from hexapod_mjx.params import HexapodParams, Validated, _check_value, param
+from hexapod_mjx.params import HexapodParams, Validated, param
 
 _SEQUENCE = (0.0, 4 / 6, 1 / 6, 3 / 6, 5 / 6, 2 / 6)  # swing order 1,3,6,4,2,5: no neighbours in turn
 _PRESETS = {
@@ -103,17 +102,6 @@ class GaitParams(Validated):
         source="chosen",
         why="stance-weight ramps centred on the events (clipped to beta, 1 - beta); tripod sum 3",
     )
-
-    def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if hasattr(value, "aval"):  # a JAX array: check it if concrete, pass a tracer
-                try:
-                    value = float(value)
-                except TypeError:
-                    continue
-            _check_value(type(self).__name__, f.name, value, dict(f.metadata))
-        self._check_relations()
 
 
 class GaitCommand(NamedTuple):

@@ -77,8 +77,15 @@ class Validated:
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
-            if f.metadata:
-                _check_value(type(self).__name__, f.name, getattr(self, f.name), dict(f.metadata))
+            if not f.metadata:
+                continue
+            value = getattr(self, f.name)
+            if hasattr(value, "aval"):  # a JAX array: checked when concrete; a tracer (grad) passes
+                try:
+                    value = float(value)
+                except TypeError:
+                    continue
+            _check_value(type(self).__name__, f.name, value, dict(f.metadata))
         self._check_relations()
 
     def _check_relations(self) -> None:
