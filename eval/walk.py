@@ -73,6 +73,41 @@ def randomize_initial_state(sim: HexapodSim, state, rng: jax.Array, joint_noise:
     return state.replace(data=state.data.replace(qpos=qpos))
 
 
+def walk_rollouts(
+    ctrl: walking.WalkingController,
+    schedules: list[list[Segment]],
+    seconds: float,
+    batch: int,
+    seed: int = 0,
+    sim: HexapodSim | None = None,
+) -> tuple[list[dict], WalkSeries]:
+    """Runs `batch` robots per command schedule, all schedules in one batch of
+    ``batch * len(schedules)``; returns the metrics of each schedule and the whole series
+    (robots of schedule i at ``i * batch : (i + 1) * batch``). See `walk_metrics` for the keys."""
+    if not schedules:
+        raise ValueError("schedules: allowed: a non-empty list of segment lists")
+    sim = sim or HexapodSim(ctrl.robot)
+    ticks = int(round(seconds / ctrl.robot.sim.ctrl_dt))
+    per = [command_schedule(ctrl, segments, ticks) for segments in schedules]
+    commands = jax.tree_util.tree_map(
+        lambda *c: jnp.asarray(np.concatenate([np.repeat(x[:, None], batch, axis=1) for x in c], axis=1)),
+        *per,
+    )
+    total = batch * len(schedules)
+    rng = jax.random.PRNGKey(seed)
+    state = randomize_initial_state(sim, sim.reset(rng, total), jax.random.fold_in(rng, 1))
+    cstate = jax.vmap(lambda _: walking.init_walking(ctrl, jnp))(jnp.arange(total))
+    series = closed_loop_scan(sim, ctrl, state, cstate, commands)
+    series = jax.tree_util.tree_map(np.asarray, series)
+    metrics = [
+        walk_metrics(
+            ctrl, segments, jax.tree_util.tree_map(lambda x, i=i: x[:, i * batch : (i + 1) * batch], series)
+        )
+        for i, segments in enumerate(schedules)
+    ]
+    return metrics, series
+
+
 def walk_rollout(
     ctrl: walking.WalkingController,
     segments: list[Segment],
@@ -81,20 +116,20 @@ def walk_rollout(
     seed: int = 0,
     sim: HexapodSim | None = None,
 ) -> tuple[dict, WalkSeries]:
-    """Runs the walking controller; returns (metrics, series). See `walk_metrics` for the keys."""
-    sim = sim or HexapodSim(ctrl.robot)
-    ticks = int(round(seconds / ctrl.robot.sim.ctrl_dt))
-    commands = jax.tree_util.tree_map(jnp.asarray, command_schedule(ctrl, segments, ticks))
-    rng = jax.random.PRNGKey(seed)
-    state = randomize_initial_state(sim, sim.reset(rng, batch), jax.random.fold_in(rng, 1))
-    cstate = jax.vmap(lambda _: walking.init_walking(ctrl, jnp))(jnp.arange(batch))
-    series = _run(sim, ctrl, state, cstate, commands)
-    series = jax.tree_util.tree_map(np.asarray, series)
-    return walk_metrics(ctrl, segments, series), series
+    """Runs the walking controller on one schedule; returns (metrics, series)."""
+    metrics, series = walk_rollouts(ctrl, [segments], seconds, batch, seed, sim)
+    return metrics[0], series
 
 
-def _run(sim, ctrl, state, cstate, commands):
-    tick = jax.vmap(lambda s, m, c: walking.walking_step(s, m, c, ctrl, jnp), in_axes=(0, 0, None))
+def closed_loop_scan(sim: HexapodSim, ctrl: walking.WalkingController, state, cstate, commands) -> WalkSeries:
+    """The controller in the loop with the simulator, one jitted `lax.scan` over the ticks.
+
+    Args:
+      sim: the simulator. ctrl: the controller (closed over; its fields may be JAX tracers).
+      state: `SimState` (batch). cstate: batched `WalkingState`. commands: `GaitCommand` with
+        leading axes (ticks, batch).
+    """
+    tick = jax.vmap(lambda s, m, c: walking.walking_step(s, m, c, ctrl, jnp))
 
     @jax.jit
     def run(state, cstate, commands):
@@ -118,7 +153,12 @@ def _run(sim, ctrl, state, cstate, commands):
 
 
 def walk_metrics(ctrl: walking.WalkingController, segments: list[Segment], series: WalkSeries) -> dict:
-    """Speed, roll/pitch statistics after the first gait cycle, yaw rate and falls."""
+    """Speed, roll/pitch statistics after the first gait cycle, yaw rate and falls.
+
+    ``speed_mps`` is the straight-line distance over the time after the first cycle;
+    ``velocity_body_mps`` the mean (vx, vy) in the robot's own, yawing frame (the commanded
+    direction), both over the robots that did not fall.
+    """
     dt = ctrl.robot.sim.ctrl_dt
     skip = int(round(ctrl.gait.cycle_time / dt))
     base = series.base
@@ -134,6 +174,13 @@ def walk_metrics(ctrl: walking.WalkingController, segments: list[Segment], serie
     travel = base[-1, :, :2] - base[skip, :, :2]
     speed = np.linalg.norm(travel, axis=-1) / duration
     yaw_rate = (yaw[-1] - yaw[skip]) / duration
+    # Mean velocity in the (yawing) body frame: the walking direction the command asked for.
+    v_world = np.diff(base[skip:, :, :2], axis=0) / dt
+    c, s = np.cos(yaw[skip + 1 :]), np.sin(yaw[skip + 1 :])
+    v_body = np.stack(
+        [c * v_world[..., 0] + s * v_world[..., 1], -s * v_world[..., 0] + c * v_world[..., 1]], -1
+    )
+    v_body = v_body.mean(axis=0)  # (batch, 2)
     rp = roll_pitch[skip:]
     sel = rp[:, ok] if ok.any() else rp
     return {
@@ -143,6 +190,7 @@ def walk_metrics(ctrl: walking.WalkingController, segments: list[Segment], serie
         "speed_mps": float(speed[ok].mean()) if ok.any() else 0.0,
         "speed_min_mps": float(speed[ok].min()) if ok.any() else 0.0,
         "yaw_rate_radps": float(yaw_rate[ok].mean()) if ok.any() else 0.0,
+        "velocity_body_mps": [float(v) for v in v_body[ok].mean(axis=0)] if ok.any() else [0.0, 0.0],
         "roll_max_abs": float(np.abs(sel[..., 0]).max()),
         "pitch_max_abs": float(np.abs(sel[..., 1]).max()),
         "roll_rms": float(np.sqrt(np.mean(sel[..., 0] ** 2))),
