@@ -1,11 +1,14 @@
-"""Physics throughput of the hexapod: C MuJoCo, `mujoco.rollout`, batched MJX and `HexapodSim`.
+"""Throughput of the hexapod: C MuJoCo, `mujoco.rollout`, batched MJX, `HexapodSim` and the closed loop.
 
 `run_benchmark` measures everything in one process on one model (`build_model(params)`), from
-the home keyframe, physics only: zero control, no controller, no sensor noise (except in the
-`HexapodSim.step` path, which is timed as users call it, sensors included). Every path simulates
-the same horizon of `steps_per_call` physics steps from the home pose and then starts again from
-it, so all paths see the same contact and joint-limit workload (with zero motor torque the robot
-sags and would eventually fall through the feet-only contacts).
+the home keyframe. The physics paths (``native``, ``native_rollout``, ``mjx``, ``sim``) run with
+zero control, no controller and no sensor noise (except the `HexapodSim.step` path, which is timed
+as users call it, sensors included). Every path simulates the same horizon of `steps_per_call`
+physics steps from the home pose and then starts again from it, so all paths see the same contact
+and joint-limit workload (with zero motor torque the robot sags and would eventually fall through
+the feet-only contacts). The controller paths (``closed_loop``, ``controller_jax``,
+``controller_numpy``) run the walking controller (`controllers.walking`, default gains, forward
+command vx = `WALK_VX`) for ``steps_per_call // n_substeps`` control ticks from home, then restart.
 
 Paths:
 
@@ -17,6 +20,15 @@ Paths:
   warm-up call.
 * ``sim``: `HexapodSim.step` (motor model, delay line, sensors, NaN guard) at the best MJX batch,
   one Python call per control step.
+* ``closed_loop``: `eval.walk.closed_loop_scan` (vmapped `walking_step` + `HexapodSim.step` in one
+  jitted `lax.scan`, per-tick series out) at the best MJX batch, jitted once and called per
+  horizon; physics env-steps/s = batch * ticks * n_substeps * calls / time (comparable with
+  ``mjx``), control steps/s = batch * ticks * calls / time.
+* ``controller_jax``: the jitted, vmapped `walking_step` alone at the best MJX batch, one blocking
+  call per tick (state fed back, measurements and command fixed), microseconds per tick for the
+  whole batch and per robot; also per tick inside a jitted `lax.scan` of the ticks (no dispatch).
+* ``controller_numpy``: `walking_step(..., xp=np)` for one robot in float64 NumPy, one Python call
+  per tick (state fed back), microseconds per tick.
 
 `compile_s` is the first lower + compile of the batched MJX step, at the first batch size, with
 JAX's persistent compilation cache switched off for that measurement so it is a real compile.
@@ -45,6 +57,8 @@ from mujoco import mjx
 from mujoco import rollout as mj_rollout
 
 from hexapod_mjx import constants as C
+from hexapod_mjx.controllers import gait, walking
+from hexapod_mjx.eval.walk import Segment, closed_loop_scan, command_schedule
 from hexapod_mjx.model import build_model
 from hexapod_mjx.params import HexapodParams
 from hexapod_mjx.sim import HexapodSim
@@ -54,6 +68,7 @@ DEFAULT_SECONDS = 2.0
 DEFAULT_STEPS_PER_CALL = 100
 # Initial states per `mujoco.rollout` call, per thread: enough chunks to balance the threads.
 ROLLOUT_STATES_PER_THREAD = 32
+WALK_VX = 0.12  # m/s forward command of the controller paths
 _VERSION_PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "hexapod-mjx")
 
 
@@ -205,6 +220,106 @@ def _sim_control_steps_per_s(
     }
 
 
+def _walking_inputs(
+    ctrl: walking.WalkingController, sim: HexapodSim, batch: int, ticks: int
+) -> tuple[Any, walking.WalkingState, gait.GaitCommand]:
+    """Home sim state (batch), batched controller states and the forward command (ticks, batch)."""
+    state = sim.reset(jax.random.PRNGKey(0), batch)
+    cstate = jax.vmap(lambda _: walking.init_walking(ctrl, jnp))(jnp.arange(batch))
+    one = command_schedule(ctrl, [Segment(0.0, vx=WALK_VX)], ticks)
+    commands = jax.tree_util.tree_map(lambda x: jnp.asarray(np.repeat(x[:, None], batch, axis=1)), one)
+    return state, cstate, commands
+
+
+def _closed_loop_steps_per_s(
+    ctrl: walking.WalkingController, sim: HexapodSim, batch: int, seconds: float, ticks: int
+) -> dict[str, float]:
+    """Env-steps/s of `closed_loop_scan` (controller + `HexapodSim.step`), `ticks` ticks per call."""
+    state, cstate, commands = _walking_inputs(ctrl, sim, batch, ticks)
+    # closed_loop_scan jits a fresh closure on each call; jitting a wrapper once compiles it once.
+    run = jax.jit(lambda s, c, cmd: closed_loop_scan(sim, ctrl, s, c, cmd))
+    t0 = time.perf_counter()
+    series = jax.block_until_ready(run(state, cstate, commands))  # warm-up, includes the compile
+    first_call_s = time.perf_counter() - t0
+    if not np.all(np.isfinite(np.asarray(series.base))):
+        raise FloatingPointError(f"the closed loop produced non-finite states at batch {batch}")
+    calls, elapsed = _time_calls(lambda: jax.block_until_ready(run(state, cstate, commands)), seconds)
+    control = calls * ticks * batch / elapsed
+    return {
+        "control_steps_per_s": control,
+        "physics_steps_per_s": control * sim.n_substeps,
+        "first_call_s": first_call_s,
+    }
+
+
+def _controller_tick_us_jax(
+    ctrl: walking.WalkingController, sim: HexapodSim, batch: int, seconds: float, ticks: int
+) -> dict[str, float]:
+    """Microseconds per control tick of the jitted, vmapped `walking_step` for the whole batch.
+
+    ``call``: one blocking jitted call per tick from Python (dispatch included), `ticks` ticks
+    from the initial state per episode, the state fed back. ``scan``: the same ticks inside one
+    jitted `lax.scan` (no per-tick dispatch), currents stacked as the output.
+    """
+    state, cstate0, commands = _walking_inputs(ctrl, sim, batch, ticks)
+    r = state.readings
+    meas = walking.Measurements(r.joint_angle, r.motor_angle, r.gyro, r.roll_pitch)
+    command = jax.tree_util.tree_map(lambda x: x[0], commands)
+    tick = jax.jit(jax.vmap(lambda s, m, c: walking.walking_step(s, m, c, ctrl, jnp)))
+
+    def episode() -> None:
+        cstate = cstate0
+        for _ in range(ticks):
+            cstate, current, _info = jax.block_until_ready(tick(cstate, meas, command))
+        if not np.all(np.isfinite(np.asarray(current))):
+            raise FloatingPointError("the JAX controller produced non-finite currents")
+
+    def scan_body(cstate: walking.WalkingState, _: None) -> tuple[walking.WalkingState, Any]:
+        cstate, current, _info = tick(cstate, meas, command)
+        return cstate, current
+
+    scanned = jax.jit(lambda c: jax.lax.scan(scan_body, c, None, length=ticks))
+    episode()  # warm-up, includes the compile
+    calls, elapsed = _time_calls(episode, seconds)
+    jax.block_until_ready(scanned(cstate0))
+    scan_calls, scan_elapsed = _time_calls(lambda: jax.block_until_ready(scanned(cstate0)), seconds)
+    return {
+        "call_us": elapsed / (calls * ticks) * 1e6,
+        "scan_us": scan_elapsed / (scan_calls * ticks) * 1e6,
+    }
+
+
+def _controller_tick_us_numpy(
+    ctrl: walking.WalkingController, sim: HexapodSim, seconds: float, ticks: int
+) -> float:
+    """Microseconds per control tick of `walking_step(..., xp=np)`, one robot, float64 NumPy.
+
+    The measurements are the home readings of the simulator (robot 0), fixed; the state is fed
+    back and restarts from `init_walking` every `ticks` ticks.
+    """
+    r = sim.reset(jax.random.PRNGKey(0), 1).readings
+    meas = walking.Measurements(
+        *(np.asarray(x[0], np.float64) for x in (r.joint_angle, r.motor_angle, r.gyro, r.roll_pitch))
+    )
+    command = gait.GaitCommand(
+        *(np.asarray(x[0], np.float64) for x in command_schedule(ctrl, [Segment(0.0, vx=WALK_VX)], 1))
+    )
+    start = walking.init_walking(ctrl, np)
+    last: list[Any] = []
+
+    def episode() -> None:
+        cstate = start
+        for _ in range(ticks):
+            cstate, current, _info = walking.walking_step(cstate, meas, command, ctrl, np)
+        last[:] = [current]
+
+    episode()  # warm-up
+    if not np.all(np.isfinite(last[0])):
+        raise FloatingPointError("the NumPy controller produced non-finite currents")
+    calls, elapsed = _time_calls(episode, seconds)
+    return elapsed / (calls * ticks) * 1e6
+
+
 def _enum_name(value: Any, prefix: str) -> str:
     """`mjSOL_NEWTON` -> `newton`."""
     return value.name.removeprefix(prefix).lower()
@@ -261,7 +376,7 @@ def run_benchmark(
     steps_per_call: int = DEFAULT_STEPS_PER_CALL,
     log: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
-    """Measures physics throughput of C MuJoCo, `mujoco.rollout`, MJX and `HexapodSim` in one run.
+    """Measures C MuJoCo, `mujoco.rollout`, MJX, `HexapodSim`, the closed loop and the controller in one run.
 
     Args:
       batch_sizes: MJX batch sizes to time, in order; the first one gives `compile_s`.
@@ -275,12 +390,16 @@ def run_benchmark(
       A JSON-serialisable dict: `native_steps_per_s`, `native_rollout_steps_per_s`,
       `mjx_steps_per_s_by_batch` (batch size as a string key), `mjx_steps_per_s`, `mjx_best_batch`,
       `ratio_mjx_to_native`, `ratio_mjx_to_native_rollout`, `compile_s`, `sim_control_steps_per_s`,
-      `sim_physics_steps_per_s`, `peak_rss_mb`, `machine`, `versions`, `date`, `model`, `settings`
-      and a few diagnostics.
+      `sim_physics_steps_per_s`, `mjx_closed_loop_steps_per_s` (physics env-steps/s, comparable
+      with `mjx_steps_per_s`), `mjx_closed_loop_control_steps_per_s`, `closed_loop_batch`,
+      `closed_loop_to_physics_ratio` (closed loop / physics-only MJX at the same batch),
+      `controller_tick_us_jax` (whole batch), `controller_tick_us_jax_per_robot`,
+      `controller_tick_us_jax_scan`, `controller_tick_us_numpy` (one robot), `peak_rss_mb`,
+      `machine`, `versions`, `date`, `model`, `settings` and a few diagnostics.
 
     Raises:
       ValueError: an argument out of range.
-      FloatingPointError: a physics path produced non-finite states.
+      FloatingPointError: a physics or controller path produced non-finite states or currents.
     """
     sizes = _check_arguments(batch_sizes, seconds, steps_per_call)
     say = log or (lambda _msg: None)
@@ -332,6 +451,16 @@ def run_benchmark(
     say(f"HexapodSim.step at batch {best_batch}")
     sim = _sim_control_steps_per_s(params, best_batch, seconds, horizon)
 
+    ctrl = walking.WalkingController(robot=params)
+    walk_sim = HexapodSim(params)
+    ticks = max(1, horizon // walk_sim.n_substeps)  # the same physics horizon as the other paths
+    say(f"closed loop (walking controller + HexapodSim.step): compiling and timing batch {best_batch}")
+    loop = _closed_loop_steps_per_s(ctrl, walk_sim, best_batch, seconds, ticks)
+    say(f"walking controller alone, JAX, batch {best_batch}")
+    tick_jax = _controller_tick_us_jax(ctrl, walk_sim, best_batch, seconds, ticks)
+    say("walking controller alone, NumPy float64, one robot")
+    tick_numpy = _controller_tick_us_numpy(ctrl, walk_sim, seconds, ticks)
+
     return {
         "native_steps_per_s": round(native, 1),
         "native_steps_per_s_runs": [round(v, 1) for v in native_runs],
@@ -350,6 +479,15 @@ def run_benchmark(
         "sim_first_call_s": round(sim["sim_first_call_s"], 2),
         "sim_batch": best_batch,
         "sim_diverged": sim["sim_diverged"],
+        "mjx_closed_loop_steps_per_s": round(loop["physics_steps_per_s"], 1),
+        "mjx_closed_loop_control_steps_per_s": round(loop["control_steps_per_s"], 1),
+        "closed_loop_batch": best_batch,
+        "closed_loop_to_physics_ratio": round(loop["physics_steps_per_s"] / mjx_best, 4),
+        "closed_loop_first_call_s": round(loop["first_call_s"], 2),
+        "controller_tick_us_jax": round(tick_jax["call_us"], 2),
+        "controller_tick_us_jax_per_robot": round(tick_jax["call_us"] / best_batch, 3),
+        "controller_tick_us_jax_scan": round(tick_jax["scan_us"], 2),
+        "controller_tick_us_numpy": round(tick_numpy, 2),
         "peak_rss_mb": round(_peak_rss_mb(), 1),
         "total_s": round(time.perf_counter() - t_start, 1),
         "date": started,  # start of the run, UTC
@@ -384,5 +522,7 @@ def run_benchmark(
             "rollout_states": rollout_batch,
             "dtype": "float32",
             "ctrl": "zero",
+            "closed_loop_ticks": ticks,
+            "walk_command_vx": WALK_VX,
         },
     }

@@ -205,6 +205,14 @@ def test_run_benchmark_tiny_returns_every_number():
         "compile_s",
         "sim_control_steps_per_s",
         "sim_physics_steps_per_s",
+        "mjx_closed_loop_steps_per_s",
+        "mjx_closed_loop_control_steps_per_s",
+        "closed_loop_to_physics_ratio",
+        "closed_loop_first_call_s",
+        "controller_tick_us_jax",
+        "controller_tick_us_jax_per_robot",
+        "controller_tick_us_jax_scan",
+        "controller_tick_us_numpy",
         "peak_rss_mb",
     ]
     for key in positive:
@@ -222,6 +230,18 @@ def test_run_benchmark_tiny_returns_every_number():
     )
     assert r["sim_physics_steps_per_s"] == pytest.approx(2 * r["sim_control_steps_per_s"], rel=1e-3)
     assert r["sim_batch"] == r["mjx_best_batch"] and r["sim_diverged"] == 0
+    # Closed loop at the physics-only best batch; physics steps = control steps x n_substeps (2).
+    assert r["closed_loop_batch"] == r["mjx_best_batch"]
+    assert r["mjx_closed_loop_steps_per_s"] == pytest.approx(
+        2 * r["mjx_closed_loop_control_steps_per_s"], rel=1e-3
+    )
+    assert r["closed_loop_to_physics_ratio"] == pytest.approx(
+        r["mjx_closed_loop_steps_per_s"] / r["mjx_steps_per_s"], rel=1e-3
+    )
+    assert r["controller_tick_us_jax_per_robot"] == pytest.approx(
+        r["controller_tick_us_jax"] / r["closed_loop_batch"], rel=1e-2
+    )
+    assert r["settings"]["closed_loop_ticks"] == 5 and r["settings"]["walk_command_vx"] == bench.WALK_VX
     assert r["compile_s"] >= r["compile_lower_s"] > 0
     assert set(r["versions"]) >= {"jax", "jaxlib", "mujoco", "mujoco-mjx"}
     assert all(v != "not installed" for k, v in r["versions"].items() if k != "hexapod-mjx")
