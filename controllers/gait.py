@@ -93,6 +93,14 @@ class GaitParams(Validated):
         source="chosen",
         why="Phi_k and beta blend time constant / t_c; >= 0.5: offsets move < 1 / t_c, phases advance",
     )
+    min_swing_time: float = param(
+        0.25,
+        unit="s",
+        lo=0.0,
+        source="chosen",
+        why="shortest swing (1 - beta) t_c allowed: the wave at t_c = 1 s (0.17 s) lifts and "
+        "accelerates the feet faster than the joints follow (falls); t_c >= 1.5 s walks",
+    )
     load_ramp: float = param(
         0.05,
         unit="cycle",
@@ -102,6 +110,30 @@ class GaitParams(Validated):
         source="chosen",
         why="stance-weight ramps centred on the events (clipped to beta, 1 - beta); tripod sum 3",
     )
+
+    def _check_relations(self) -> None:
+        check_swing_time(self, self.duty_factor, f"GaitParams.pattern = {self.pattern!r}")
+
+
+def shortest_cycle_time(gait: GaitParams, pattern: str) -> float:
+    """The shortest cycle time t_c at which the named preset swings for ``min_swing_time``."""
+    return gait.min_swing_time / (1.0 - gait_preset(pattern)[1])
+
+
+def check_swing_time(gait: GaitParams, duty_factor: Any, what: str) -> None:
+    """Raises ValueError when the swing (1 - duty_factor) t_c is shorter than ``min_swing_time``
+    (concrete values only: traced parameters pass)."""
+    try:
+        swing = (1.0 - float(duty_factor)) * float(gait.cycle_time)
+    except TypeError:
+        return
+    if swing < gait.min_swing_time - 1e-12:
+        need = gait.min_swing_time / (1.0 - float(duty_factor))
+        raise ValueError(
+            f"{what} with duty factor {float(duty_factor):.3f} swings for {swing:.3f} s at "
+            f"GaitParams.cycle_time = {gait.cycle_time} s; allowed: cycle_time >= {need:.3f} s "
+            f"(swing >= GaitParams.min_swing_time = {gait.min_swing_time} s)"
+        )
 
 
 class GaitCommand(NamedTuple):
@@ -144,10 +176,17 @@ def gait_command(
     pattern: str | None = None,
     xp: Any = np,
 ) -> GaitCommand:
-    """A command for the named gait (``None``: ``gait.pattern`` with ``gait.duty_factor``)."""
+    """A command for the named gait (``None``: ``gait.pattern`` with ``gait.duty_factor``).
+
+    Raises:
+        ValueError: for an unknown pattern, or one whose swing at ``gait.cycle_time`` is shorter
+        than ``gait.min_swing_time`` (see `check_swing_time`).
+    """
     phases, duty = (
         (gait_preset(gait.pattern)[0], gait.duty_factor) if pattern is None else gait_preset(pattern)
     )
+    if pattern is not None:
+        check_swing_time(gait, duty, f"gait_command pattern {pattern!r}")
     velocity = xp.stack([xp.asarray(v) for v in (vx, vy, yaw_rate)]) * 1.0
     return GaitCommand(velocity=velocity, phases=xp.asarray(phases), duty_factor=xp.asarray(duty))
 

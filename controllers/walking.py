@@ -22,8 +22,10 @@ import numpy as np
 from hexapod_mjx import actuator, frames, kinematics
 from hexapod_mjx import constants as C
 from hexapod_mjx.controllers import body_control, estimation, gait, joint_control
-from hexapod_mjx.controllers.force_distribution import distribute_wrench_weighted
+from hexapod_mjx.controllers.force_distribution import distribute_wrench_friction, distribute_wrench_weighted
 from hexapod_mjx.params import HexapodParams, Validated, param
+
+FORCE_DISTRIBUTIONS = ("weighted", "friction")
 
 
 @dataclass(frozen=True)
@@ -40,6 +42,25 @@ class WalkingParams(Validated):
     )
     height_rate_time_constant: float = param(
         0.02, unit="s", lo=0.0, lo_open=True, source="chosen", why="low-pass on the height-rate estimate"
+    )
+    force_distribution: str = param(
+        "weighted",
+        unit="",
+        choices=FORCE_DISTRIBUTIONS,
+        source="thesis 4.24 / chosen",
+        why="weighted: eq. 4.24 pseudo-inverse with the stance weights; friction: the same cost with "
+        "every foot force kept in its friction cone (fixed-iteration ADMM)",
+    )
+    friction_coefficient: float = param(
+        0.5,
+        unit="-",
+        lo=0.0,
+        lo_open=True,
+        source="chosen",
+        why="mu the friction variant assumes; below the 0.8 of the model for a margin",
+    )
+    friction_iterations: int = param(
+        50, unit="-", lo=1, hi=1000, source="chosen", why="ADMM iterations of the friction variant per tick"
     )
 
 
@@ -158,7 +179,14 @@ def walking_step(
         xp,
     )
     weight = targets.stance_weight
-    forces = distribute_wrench_weighted(feet_body, weight, wrench, xp=xp)
+    if ctrl.walking.force_distribution == "friction":
+        w = ctrl.walking
+        mu = w.friction_coefficient
+        forces = distribute_wrench_friction(
+            feet_body, weight, wrench, mu, iterations=w.friction_iterations, xp=xp
+        )
+    else:
+        forces = distribute_wrench_weighted(feet_body, weight, wrench, xp=xp)
     body_torque = body_control.stance_motor_torques(q, forces, meas.roll_pitch, robot, xp)
     body_current = actuator.current_for_torque(body_torque.reshape(-1), robot.actuator)
     # --- supervisor (6.2.2): summing, or switching the stance legs to force control ---

@@ -186,6 +186,7 @@ def walk_metrics(ctrl: walking.WalkingController, segments: list[Segment], serie
     return {
         "batch": int(base.shape[1]),
         "seconds": float(base.shape[0] * dt),
+        "dtype": str(base.dtype),
         "falls": int(falls.sum()),
         "speed_mps": float(speed[ok].mean()) if ok.any() else 0.0,
         "speed_min_mps": float(speed[ok].min()) if ok.any() else 0.0,

@@ -251,6 +251,13 @@ def _run_bench(args: argparse.Namespace) -> int:
 # --- walk ----------------------------------------------------------------------------------------
 def _add_walk_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--gait", choices=("tripod", "wave", "ripple"), default="tripod")
+    parser.add_argument(
+        "--cycle-time",
+        type=positive_float_arg,
+        default=None,
+        metavar="S",
+        help="gait cycle t_c (default: 1 s, or the gait's shortest allowed cycle if longer: wave 1.5 s)",
+    )
     parser.add_argument("--speed", type=float, default=0.12, metavar="M/S", help="forward speed command")
     parser.add_argument(
         "--direction", type=float, default=0.0, metavar="RAD", help="walking heading in the body frame"
@@ -259,18 +266,32 @@ def _add_walk_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seconds", type=positive_float_arg, default=20.0, metavar="S")
     parser.add_argument("--batch", type=batch_sizes_arg, default=(64,), metavar="N", help="robots")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--force-distribution",
+        choices=("weighted", "friction"),
+        default="weighted",
+        help="stance force sharing: eq. 4.24 weighted pseudo-inverse, or friction-cone aware",
+    )
     parser.add_argument("--json", metavar="FILE", help="also write the metrics to FILE")
+    parser.add_argument(
+        "--plot", metavar="FILE", help="body height, roll, pitch and joint errors over time (Figs. 7.7-7.8)"
+    )
 
 
 def _run_walk(args: argparse.Namespace) -> int:
     with contextlib.redirect_stdout(sys.stderr):
-        from hexapod_mjx.controllers import gait, walking
+        from hexapod_mjx.controllers import walking
         from hexapod_mjx.eval.walk import Segment, walk_rollout
 
-        ctrl = walking.WalkingController(gait=gait.GaitParams(pattern=args.gait, **_gait_duty(args.gait)))
+        supervisor = walking.WalkingParams(force_distribution=args.force_distribution)
+        ctrl = walking.WalkingController(gait=_walk_gait(args), walking=supervisor)
         vx, vy = args.speed * math.cos(args.direction), args.speed * math.sin(args.direction)
         segment = Segment(0.0, vx=vx, vy=vy, yaw_rate=args.yaw_rate)
-        metrics, _ = walk_rollout(ctrl, [segment], args.seconds, args.batch[0], args.seed)
+        metrics, series = walk_rollout(ctrl, [segment], args.seconds, args.batch[0], args.seed)
+        if args.plot:
+            from hexapod_mjx.eval.plots import plot_walk
+
+            plot_walk(ctrl, series, args.plot)
     text = json.dumps(metrics, indent=2) + "\n"
     sys.stdout.write(text)
     if args.json:
@@ -279,10 +300,13 @@ def _run_walk(args: argparse.Namespace) -> int:
     return 0 if metrics["falls"] == 0 else 1
 
 
-def _gait_duty(pattern: str) -> dict[str, float]:
-    from hexapod_mjx.controllers.gait import gait_preset
+def _walk_gait(args: argparse.Namespace):
+    from hexapod_mjx.controllers import gait
 
-    return {"duty_factor": float(gait_preset(pattern)[1])}
+    default = gait.GaitParams()
+    cycle = args.cycle_time or max(default.cycle_time, gait.shortest_cycle_time(default, args.gait))
+    duty = float(gait.gait_preset(args.gait)[1])
+    return gait.GaitParams(pattern=args.gait, duty_factor=duty, cycle_time=cycle)
 
 
 COMMANDS: list[Command] = [

@@ -13,7 +13,7 @@ from hexapod_mjx.controllers import gait as G
 from hexapod_mjx.params import HexapodParams
 
 ROBOT = HexapodParams()
-GAIT = G.GaitParams()
+GAIT = G.GaitParams(cycle_time=1.5)  # the wave's shortest cycle (min_swing_time 0.25 s)
 NOMINAL = G.nominal_foot_positions(ROBOT)
 Z_STANCE = ROBOT.leg.foot_radius - ROBOT.pose.standing_height
 
@@ -66,6 +66,15 @@ def test_straight_walk_stance_moves_at_minus_v_and_duty_factor_holds(pattern):
     # each leg is in stance for the fraction beta of the cycle, and so is its mean weight
     assert np.allclose(stance.mean(axis=0), beta, atol=1.5 / len(phases))
     assert np.allclose(ft.stance_weight.mean(axis=0), beta, atol=1.5 / len(phases))
+
+
+def test_too_short_a_swing_is_rejected_naming_cycle_time():
+    with pytest.raises(ValueError, match=r"GaitParams.cycle_time = 1.0 s; allowed: cycle_time >= 1.500 s"):
+        G.GaitParams(pattern="wave", duty_factor=5 / 6)
+    with pytest.raises(ValueError, match="gait_command pattern 'wave'.*cycle_time >= 1.500 s"):
+        G.gait_command(G.GaitParams(), 0.1, pattern="wave")
+    assert G.shortest_cycle_time(G.GaitParams(), "wave") == pytest.approx(1.5)
+    G.gait_command(G.GaitParams(cycle_time=1.5), 0.1, pattern="wave")  # allowed
 
 
 def test_tripod_alternates_and_wave_lifts_one_leg():
@@ -151,17 +160,17 @@ def schedule(t: float):
 
 
 def test_direction_and_gait_change_on_the_fly_is_continuous():
-    pos4, states = walk(0.004, 12.0, schedule)
+    pos4, states = walk(0.004, 14.2, schedule)
     jumps4 = np.linalg.norm(np.diff(pos4, axis=0), axis=-1).max()
     assert jumps4 < 5e-3
-    pos1, _ = walk(0.001, 12.0, schedule)
+    pos1, _ = walk(0.001, 14.2, schedule)
     jumps1 = np.linalg.norm(np.diff(pos1, axis=0), axis=-1).max()
     assert jumps1 < 0.3 * jumps4  # scales with dt: no jump anywhere
     # the new commands are reached after a few time constants
-    at = {t: states[int(t / 0.004) - 1] for t in (2.1 + 5 * GAIT.command_time_constant, 12.0)}
+    at = {t: states[int(t / 0.004) - 1] for t in (2.1 + 5 * GAIT.command_time_constant, 14.2)}
     assert np.allclose(at[2.1 + 5 * GAIT.command_time_constant].velocity, [0.0, 0.1, 0.0], atol=1e-3)
     wave_phases, wave_beta = G.gait_preset("wave")
-    last = at[12.0]
+    last = at[14.2]
     assert abs(float(last.duty_factor) - wave_beta) < 1e-3
     assert np.allclose((last.offsets - wave_phases + 0.5) % 1.0 - 0.5, 0.0, atol=1e-3)
     final = G.foot_targets(last, GAIT, ROBOT)

@@ -2,45 +2,104 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
+
 import jax
 import jax.numpy as jnp
+import matplotlib.image
 import numpy as np
 import pytest
 
+from hexapod_mjx import cli
+from hexapod_mjx import constants as C
 from hexapod_mjx.controllers import gait, walking
-from hexapod_mjx.eval.walk import Segment, walk_rollout
+from hexapod_mjx.eval.walk import Segment, walk_rollout, walk_rollouts
 
 CTRL = walking.WalkingController()
 
 
 @pytest.fixture(scope="module")
-def tripod_walk():
-    return walk_rollout(CTRL, [Segment(0.0, vx=0.12)], seconds=20.0, batch=64, seed=0)
+def tripod_walk(tmp_path_factory):
+    """The README's main job, `hexapod walk` on its defaults: 64 robots, 20 s, tripod, 0.12 m/s."""
+    out = tmp_path_factory.mktemp("walk")
+    assert cli.main(["walk", "--json", str(out / "walk.json"), "--plot", str(out / "walk.png")]) == 0
+    return json.loads((out / "walk.json").read_text()), out / "walk.png"
 
 
 def test_default_tripod_walk(tripod_walk):
-    metrics, series = tripod_walk
-    assert metrics["batch"] == 64 and metrics["falls"] == 0
+    metrics, _ = tripod_walk
+    print({k: v for k, v in metrics.items() if k != "segments"})
+    assert metrics["batch"] == 64 and metrics["seconds"] == 20.0 and metrics["dtype"] == "float32"
+    assert metrics["falls"] == 0
     assert metrics["speed_mps"] >= 0.10 and metrics["speed_min_mps"] >= 0.09
     assert metrics["roll_max_abs"] <= 0.05  # thesis ch. 8: within 0.05 rad while walking
     assert metrics["pitch_max_abs"] <= 0.05
     assert metrics["roll_rms"] <= 0.01 and metrics["pitch_rms"] <= 0.01
     assert abs(metrics["height_mean"] - CTRL.robot.pose.standing_height) < 0.01
-    assert series.base.dtype == np.float32
 
 
-@pytest.mark.parametrize(
-    "segments, check",
-    [
-        ([Segment(0.0, yaw_rate=0.3)], lambda m: m["yaw_rate_radps"] >= 0.2),  # turn in place
-        ([Segment(0.0, vx=0.12), Segment(4.0, vx=-0.05, vy=0.08)], lambda m: m["speed_mps"] > 0.03),
-    ],
-    ids=["turn_in_place", "heading_and_speed_change"],
-)
-def test_turning_and_changes_on_the_fly(segments, check):
-    metrics, _ = walk_rollout(CTRL, segments, seconds=10.0, batch=8, seed=1)
-    assert metrics["falls"] == 0 and check(metrics)
-    assert metrics["roll_max_abs"] <= 0.05 and metrics["pitch_max_abs"] <= 0.05
+def test_walk_plot_is_written(tripod_walk):
+    image = matplotlib.image.imread(tripod_walk[1])
+    assert image.shape[:2] == (900, 800)  # 8 x 9 in at 100 dpi
+    assert image[..., :3].std() > 0.05  # not blank
+
+
+def test_walk_command_picks_a_cycle_time_each_gait_can_walk():
+    parser = cli.build_parser()
+    for pattern, cycle in (("tripod", 1.0), ("ripple", 1.0), ("wave", 1.5)):
+        g = cli._walk_gait(parser.parse_args(["walk", "--gait", pattern]))
+        assert g.pattern == pattern and g.cycle_time == pytest.approx(cycle)
+    with pytest.raises(ValueError, match="cycle_time >= 1.500 s"):
+        cli._walk_gait(parser.parse_args(["walk", "--gait", "wave", "--cycle-time", "1.0"]))
+
+
+SPEED = 0.1
+# The six leg directions (thesis 5.1: leg k at (k - 1) pi / 3) and one heading in between.
+HEADINGS = (*C.LEG_ANGLES, 0.3)
+SCHEDULES = {
+    **{f"heading_{h:.2f}": [Segment(0.0, vx=SPEED * np.cos(h), vy=SPEED * np.sin(h))] for h in HEADINGS},
+    "turn_in_place": [Segment(0.0, yaw_rate=0.3)],
+    "heading_and_speed_change": [Segment(0.0, vx=0.12), Segment(4.0, vx=-0.05, vy=0.08)],
+}
+
+
+@pytest.fixture(scope="module")
+def many_walks():
+    """Every schedule above, 2 robots each, 10 s, in one batch (one compile)."""
+    metrics, _ = walk_rollouts(CTRL, list(SCHEDULES.values()), seconds=10.0, batch=2, seed=1)
+    return dict(zip(SCHEDULES, metrics, strict=True))
+
+
+@pytest.mark.parametrize("heading", HEADINGS)
+def test_walks_in_every_leg_direction_and_in_between(many_walks, heading):
+    m = many_walks[f"heading_{heading:.2f}"]
+    vx, vy = m["velocity_body_mps"]
+    error = (np.arctan2(vy, vx) - heading + np.pi) % (2 * np.pi) - np.pi
+    assert m["falls"] == 0 and abs(error) < 0.15, (heading, m["velocity_body_mps"])
+    assert 0.8 * SPEED < np.hypot(vx, vy) < 1.2 * SPEED
+    assert m["roll_max_abs"] <= 0.05 and m["pitch_max_abs"] <= 0.05
+
+
+def test_turns_in_place(many_walks):
+    m = many_walks["turn_in_place"]
+    assert m["falls"] == 0 and m["yaw_rate_radps"] >= 0.2 and m["speed_mps"] < 0.02
+    assert m["roll_max_abs"] <= 0.05 and m["pitch_max_abs"] <= 0.05
+
+
+def test_changes_heading_and_speed_mid_walk(many_walks):
+    m = many_walks["heading_and_speed_change"]
+    vx, vy = m["velocity_body_mps"]  # mean over 1-10 s: 3 s at (0.12, 0), 6 s at (-0.05, 0.08)
+    assert m["falls"] == 0 and vy > 0.03 and vx < 0.03
+    assert m["roll_max_abs"] <= 0.05 and m["pitch_max_abs"] <= 0.05
+
+
+def test_friction_cone_distribution_walks():
+    """The friction-cone-aware force distribution in the loop (mu 0.5 assumed, 0.8 simulated)."""
+    ctrl = dataclasses.replace(CTRL, walking=walking.WalkingParams(force_distribution="friction"))
+    m, _ = walk_rollout(ctrl, [Segment(0.0, vx=0.12)], seconds=6.0, batch=4, seed=2)
+    assert m["falls"] == 0 and m["speed_mps"] >= 0.10
+    assert m["roll_max_abs"] <= 0.05 and m["pitch_max_abs"] <= 0.05
 
 
 def test_numpy_and_jax_run_the_same_controller_source():
