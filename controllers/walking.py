@@ -97,6 +97,20 @@ class WalkingState(NamedTuple):
     height_rate: Any  # () filtered height rate
 
 
+class Residual(NamedTuple):
+    """Learned corrections added to the thesis controller (a residual policy's output).
+
+    foot_offset: (6, 3) m, body frame, added to the gait's foot targets before inverse
+    kinematics: foot placement and clearance, the lever for balance on rough ground and after
+    pushes, while the joint and body loops keep stabilising. current: (18,) A, added to the
+    commanded motor currents: direct force shaping where the virtual model is wrong. Zeros
+    reproduce the base controller exactly.
+    """
+
+    foot_offset: Any
+    current: Any
+
+
 class TickInfo(NamedTuple):
     """Diagnostics of one tick."""
 
@@ -129,14 +143,19 @@ def walking_step(
     command: gait.GaitCommand,
     ctrl: WalkingController,
     xp: Any = np,
+    residual: Residual | None = None,
 ) -> tuple[WalkingState, Any, TickInfo]:
-    """One control tick: measurements and a gait command in, motor currents (18,) out."""
+    """One control tick: measurements and a gait command in, motor currents (18,) out.
+
+    `residual` (optional) adds a policy's `Residual` to the foot targets and the currents."""
     robot = ctrl.robot
     dt = robot.sim.ctrl_dt
     geom = robot.leg.geometry
     # --- reference: gait -> IK -> joint references and derivatives (6.2.1) ---
     gait_state = gait.gait_step(state.gait, command, ctrl.gait, robot, dt, xp)
     targets = gait.foot_targets_leg_frame(gait_state, ctrl.gait, robot, xp)
+    if residual is not None:
+        targets = targets._replace(position=targets.position + frames.body_to_leg(residual.foot_offset, xp))
     ik = kinematics.inverse_kinematics(targets.position, geom, xp=xp)
     q_ref = xp.where(ik.reachable[:, None], ik.q, state.q_ref)
     jac = kinematics.foot_jacobian(q_ref, geom, xp)
@@ -192,6 +211,8 @@ def walking_step(
     # --- supervisor (6.2.2): summing, or switching the stance legs to force control ---
     joint_share = 1.0 - ctrl.walking.switching * xp.repeat(weight, 3)
     current = joint_share * joint_current + body_current
+    if residual is not None:
+        current = current + residual.current
     new_state = WalkingState(
         gait=gait_state,
         joint=joint_state,

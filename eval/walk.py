@@ -8,7 +8,6 @@ metrics the thesis reports (speed, roll and pitch, falls) with the time series f
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Any, NamedTuple
 
 import jax
@@ -16,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from hexapod_mjx.controllers import gait, walking
+from hexapod_mjx.envs.randomize import random_pose
 from hexapod_mjx.sim import HexapodSim, roll_pitch_from_quat
 
 FALL_HEIGHT_FRACTION = 0.6  # torso below 60 % of the standing height: fallen
@@ -58,21 +58,6 @@ def command_schedule(
     )
 
 
-def randomize_initial_state(sim: HexapodSim, state, rng: jax.Array, joint_noise: float = 0.02):
-    """Random heading, joint and motor angles +-joint_noise rad, and a drop of up to 5 mm."""
-    batch = state.diverged.shape[0]
-    k_yaw, k_joint, k_drop = jax.random.split(rng, 3)
-    yaw = jax.random.uniform(k_yaw, (batch,), minval=-math.pi, maxval=math.pi)
-    qpos = state.data.qpos
-    quat = jnp.stack([jnp.cos(yaw / 2), 0 * yaw, 0 * yaw, jnp.sin(yaw / 2)], axis=-1)
-    noise = jax.random.uniform(k_joint, (batch, 18), minval=-joint_noise, maxval=joint_noise)
-    qpos = qpos.at[:, 3:7].set(quat.astype(qpos.dtype))
-    qpos = qpos.at[:, sim.link_qpos].add(noise.astype(qpos.dtype))
-    qpos = qpos.at[:, sim.rotor_qpos].add(noise.astype(qpos.dtype))
-    qpos = qpos.at[:, 2].add(jax.random.uniform(k_drop, (batch,), maxval=0.005).astype(qpos.dtype))
-    return state.replace(data=state.data.replace(qpos=qpos))
-
-
 def walk_rollouts(
     ctrl: walking.WalkingController,
     schedules: list[list[Segment]],
@@ -95,7 +80,9 @@ def walk_rollouts(
     )
     total = batch * len(schedules)
     rng = jax.random.PRNGKey(seed)
-    state = randomize_initial_state(sim, sim.reset(rng, total), jax.random.fold_in(rng, 1))
+    keys = jax.random.split(jax.random.fold_in(rng, 1), total)
+    qpos = jax.vmap(lambda k: random_pose(k, sim))(keys)  # random heading, joints +-0.02 rad
+    state = sim.reset(rng, total, qpos=qpos)
     cstate = jax.vmap(lambda _: walking.init_walking(ctrl, jnp))(jnp.arange(total))
     series = closed_loop_scan(sim, ctrl, state, cstate, commands)
     series = jax.tree_util.tree_map(np.asarray, series)

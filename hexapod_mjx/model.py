@@ -144,17 +144,25 @@ def _terrain(asset: ET.Element, world: ET.Element, params: HexapodParams) -> Non
         return
     rng = np.random.default_rng(t.seed)
     n = t.resolution
-    noise = rng.standard_normal((n, n))
-    # Smooth white noise with a separable box filter (about 0.2 m wavelength), normalise to [0, 1].
-    width = max(1, int(round(0.1 * n / (2 * t.size))))
-    kernel = np.ones(2 * width + 1) / (2 * width + 1)
-    for axis in (0, 1):
-        noise = np.apply_along_axis(lambda r: np.convolve(r, kernel, mode="same"), axis, noise)
-    elevation = (noise - noise.min()) / max(np.ptp(noise), 1e-12)
-    # A level start patch (radius 0.5 m) at the height field's zero, where the robot is reset.
     xs = np.linspace(-t.size, t.size, n)
+    if t.kind == "steps":
+        # Square blocks of uniform random height in [0, 1] (scaled by roughness below).
+        cell = np.floor((xs + t.size) / t.step_width).astype(int)
+        heights = rng.uniform(0.0, 1.0, (cell.max() + 1, cell.max() + 1))
+        elevation = heights[cell[:, None], cell[None, :]]
+    else:
+        noise = rng.standard_normal((n, n))
+        # Smooth white noise with a separable box filter (about 0.2 m wavelength), normalised to [0, 1].
+        width = max(1, int(round(0.1 * n / (2 * t.size))))
+        kernel = np.ones(2 * width + 1) / (2 * width + 1)
+        for axis in (0, 1):
+            noise = np.apply_along_axis(lambda r: np.convolve(r, kernel, mode="same"), axis, noise)
+        elevation = (noise - noise.min()) / max(np.ptp(noise), 1e-12)
+    # A level start patch (radius 0.5 m) at the height field's zero, where the robot is reset
+    # (blocks are cut by the patch edge: the first step up is at most `roughness`).
     r = np.hypot(*np.meshgrid(xs, xs))
-    elevation = np.where(r < 0.5, 0.0, elevation * np.clip((r - 0.5) / 0.3, 0.0, 1.0))
+    ramp = 1.0 if t.kind == "steps" else np.clip((r - 0.5) / 0.3, 0.0, 1.0)
+    elevation = np.where(r < 0.5, 0.0, elevation * ramp)
     _sub(
         asset,
         "hfield",

@@ -338,6 +338,21 @@ class ActuatorParams(Validated):
         source="thesis 7.1.1",
         why="actuator delay read off the identified FRFs",
     )
+    max_delay: float = param(
+        0.02,
+        unit="s",
+        lo=0.0,
+        hi=0.1,
+        source="chosen",
+        why="longest delay the simulator's delay line holds (randomization draws 0-15 ms)",
+    )
+
+    def _check_relations(self) -> None:
+        if self.delay > self.max_delay:
+            raise ValueError(
+                f"ActuatorParams.delay = {self.delay} s; allowed range: <= ActuatorParams.max_delay = "
+                f"{self.max_delay} s (the delay line's length)"
+            )
 
     @property
     def no_load_speed(self) -> float:
@@ -419,9 +434,10 @@ class TerrainParams(Validated):
     kind: str = param(
         "flat",
         unit="",
-        choices=("flat", "heightfield"),
+        choices=("flat", "heightfield", "steps"),
         source="chosen",
-        why="flat as in the thesis experiments; heightfield for rough terrain",
+        why="flat as in the thesis experiments; heightfield: smooth rough ground; steps: square "
+        "blocks of random height (a height field too)",
     )
     size: float = param(5.0, unit="m", lo=0.5, source="chosen", why="half-width of the floor")
     roughness: float = param(
@@ -434,6 +450,9 @@ class TerrainParams(Validated):
     )
     resolution: int = param(
         128, unit="cells", lo=8, hi=1024, source="chosen", why="height-field rows and columns"
+    )
+    step_width: float = param(
+        0.3, unit="m", lo=0.05, hi=2.0, source="chosen", why="side of one block of the steps terrain"
     )
     seed: int = param(0, unit="", lo=0, source="chosen", why="height-field random seed")
 

@@ -12,6 +12,8 @@ An environment whose physics turns non-finite keeps its last finite state and is
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -39,20 +41,50 @@ class Readings:
 
 
 @struct.dataclass
+class PhysicsVariation:
+    """One robot's physical parameters where they may differ from the nominal model.
+
+    Domain randomization (`hexapod_mjx.envs.randomize`) samples one per robot at every reset;
+    `HexapodSim.nominal_variation` is the model as built. Model arrays are absolute values
+    (MuJoCo's own fields), the rest multiply or replace `HexapodParams` values.
+    """
+
+    pair_friction: jax.Array  # (npair, 5) foot-floor contact friction (MuJoCo pair_friction)
+    body_mass: jax.Array  # (nbody,) kg
+    body_inertia: jax.Array  # (nbody, 3) principal inertia, kg m^2
+    body_ipos: jax.Array  # (nbody, 3) centre of mass in the body frame, m
+    tendon_stiffness: jax.Array  # (18,) SEA spring k_s per joint, N m/rad
+    torque_constant_scale: jax.Array  # () multiplies ActuatorParams.torque_constant (k_t = k_e)
+    delay: jax.Array  # () actuation delay, s (<= ActuatorParams.max_delay)
+    noise_scale: jax.Array  # () multiplies every IMU noise standard deviation
+    encoder_step_scale: jax.Array  # () multiplies both encoders' resolution (>= 1: coarser)
+
+
+@struct.dataclass
 class SimState:
-    """Batched simulation state; every field has a leading batch axis."""
+    """Simulation state. Batched (`reset`, `step`): every field has a leading batch axis;
+    single robot (`init_one`, `step_one`): none."""
 
     data: mjx.Data
-    command_history: jax.Array  # (batch, history, 18) commanded currents per substep, newest last
-    rng: jax.Array  # (batch, 2) PRNG keys for sensor noise
-    diverged: jax.Array  # (batch,) True once the physics went non-finite (state then frozen)
+    command_history: jax.Array  # (history, 18) commanded currents per substep, newest last
+    rng: jax.Array  # (2,) PRNG key for sensor noise
+    diverged: jax.Array  # () True once the physics went non-finite (state then frozen)
     readings: Readings
+    variation: PhysicsVariation
 
 
 def quantize(angle: jax.Array, counts_per_rev: float) -> jax.Array:
-    """An encoder reading: the angle rounded to the encoder's resolution 2 pi / counts."""
+    """An encoder reading: the angle rounded to the encoder's resolution 2 pi / counts.
+
+    Straight-through: the value is exactly the rounded angle (``angle - stop_gradient(angle)``
+    is exactly 0 for a finite angle), the gradient is the identity, d reading / d angle = 1.
+    `jnp.round` alone has zero derivative almost everywhere, which would cut every feedback path
+    (encoder -> controller -> motor -> physics) out of gradients through a closed-loop rollout,
+    e.g. `jax.grad` of a rollout objective with respect to controller gains.
+    """
     resolution = 2 * np.pi / counts_per_rev
-    return jnp.round(angle / resolution) * resolution
+    rounded = jnp.round(angle / resolution) * resolution
+    return rounded + (angle - jax.lax.stop_gradient(angle))
 
 
 def roll_pitch_from_quat(quat: jax.Array) -> jax.Array:
@@ -104,67 +136,132 @@ class HexapodSim:
         self.accel_adr = int(m.sensor_adr[m.sensor(C.ACCELEROMETER_SENSOR).id])
         self.torso_id = m.body(C.TORSO).id
         self.home_qpos = np.array(m.key(C.HOME_KEY).qpos)
-        delay_steps = self.params.actuator.delay / self.params.sim.sim_dt
-        self._delay_whole = int(np.floor(delay_steps))
-        self._delay_frac = float(delay_steps - self._delay_whole)
-        self.history_len = self._delay_whole + 2
+        self.history_len = int(np.floor(self.params.actuator.max_delay / self.params.sim.sim_dt)) + 2
         self.n_substeps = self.params.sim.n_substeps
         self._reset_jit = jax.jit(self._reset, static_argnames="batch")
         self.step = jax.jit(self._step)
 
-    # --- reset -------------------------------------------------------------------------------
-    def _reset(self, rng: jax.Array, batch: int) -> SimState:
-        data = _cast_floats(mjx.make_data(self.mjx_model), self.dtype)
-        data = data.replace(qpos=jnp.asarray(self.home_qpos, self.dtype))
-        data = _cast_floats(mjx.forward(self.mjx_model, data), self.dtype)
-        data = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (batch, *x.shape)), data)
-        keys = jax.random.split(rng, batch)
-        keys, noise_keys = jax.vmap(jax.random.split, out_axes=1)(keys)
-        zeros = jnp.zeros((batch, C.NUM_JOINTS), self.dtype)
-        readings = jax.vmap(self._readings)(data, noise_keys, zeros, zeros.astype(bool))
-        return SimState(
-            data=data,
-            command_history=jnp.zeros((batch, self.history_len, C.NUM_JOINTS), self.dtype),
-            rng=keys,
-            diverged=jnp.zeros((batch,), bool),
-            readings=readings,
+    def nominal_variation(self) -> PhysicsVariation:
+        """The physical parameters of the model as built (no randomization)."""
+        m, dt = self.mjx_model, self.dtype
+        return PhysicsVariation(
+            pair_friction=m.pair_friction,
+            body_mass=m.body_mass,
+            body_inertia=m.body_inertia,
+            body_ipos=m.body_ipos,
+            tendon_stiffness=m.tendon_stiffness,
+            torque_constant_scale=jnp.ones((), dt),
+            delay=jnp.asarray(self.params.actuator.delay, dt),
+            noise_scale=jnp.ones((), dt),
+            encoder_step_scale=jnp.ones((), dt),
         )
 
-    def reset(self, rng: jax.Array, batch: int) -> SimState:
-        """A batch of robots in the home pose, springs relaxed, at rest; `batch` is an int >= 1."""
+    def model_for(self, variation: PhysicsVariation) -> mjx.Model:
+        """The MJX model with one robot's varied arrays (traced fields are fine: vmap, grad)."""
+        v = variation
+        return self.mjx_model.replace(
+            pair_friction=v.pair_friction,
+            body_mass=v.body_mass,
+            body_inertia=v.body_inertia,
+            body_ipos=v.body_ipos,
+            tendon_stiffness=v.tendon_stiffness,
+        )
+
+    # --- reset -------------------------------------------------------------------------------
+    def init_one(
+        self, rng: jax.Array, variation: PhysicsVariation | None = None, qpos: jax.Array | None = None
+    ) -> SimState:
+        """One robot at rest (unbatched; jit/vmap-safe): in the home pose with the springs relaxed,
+        or at `qpos` (nq,); sensors read the initial pose."""
+        variation = self.nominal_variation() if variation is None else variation
+        model = self.model_for(variation)
+        data = _cast_floats(mjx.make_data(model), self.dtype)
+        data = data.replace(qpos=jnp.asarray(self.home_qpos if qpos is None else qpos, self.dtype))
+        data = _cast_floats(mjx.forward(model, data), self.dtype)
+        key, noise_key = jax.random.split(rng)
+        zeros = jnp.zeros((C.NUM_JOINTS,), self.dtype)
+        return SimState(
+            data=data,
+            command_history=jnp.zeros((self.history_len, C.NUM_JOINTS), self.dtype),
+            rng=key,
+            diverged=jnp.zeros((), bool),
+            readings=self._readings(data, noise_key, zeros, zeros.astype(bool), variation),
+            variation=variation,
+        )
+
+    def _reset(self, rng: jax.Array, batch: int, variation: PhysicsVariation, qpos: jax.Array) -> SimState:
+        return jax.vmap(self.init_one)(jax.random.split(rng, batch), variation, qpos)
+
+    def reset(
+        self,
+        rng: jax.Array,
+        batch: int,
+        variation: PhysicsVariation | None = None,
+        qpos: jax.Array | None = None,
+    ) -> SimState:
+        """A batch of robots at rest, in the home pose (springs relaxed) or at `qpos` (batch, nq);
+        `batch` is an int >= 1. `variation`: batched `PhysicsVariation` (leading axis `batch`), or
+        None for the nominal model.
+        """
         if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)) or batch < 1:
             raise ValueError(f"batch = {batch!r}; allowed range: integer >= 1")
-        return self._reset_jit(rng, int(batch))
+        if variation is None:
+            nominal = self.nominal_variation()
+            variation = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (int(batch), *x.shape)), nominal)
+        if qpos is None:
+            qpos = jnp.broadcast_to(
+                jnp.asarray(self.home_qpos, self.dtype), (int(batch), len(self.home_qpos))
+            )
+        return self._reset_jit(rng, int(batch), variation, qpos)
 
     # --- step --------------------------------------------------------------------------------
-    def _physics_substep(self, carry, _):
+    def _physics_substep(self, model, act, delay_steps, carry, _):
         data, history = carry
-        # Delay line: the current commanded delay seconds ago, linearly interpolated (7.1.1).
+        # Delay line: the current commanded `delay` seconds ago, linearly interpolated (7.1.1).
         newest = history.shape[0] - 1
-        a = history[newest - self._delay_whole]
-        b = history[max(newest - self._delay_whole - 1, 0)]
-        delayed = (1 - self._delay_frac) * a + self._delay_frac * b
-        out = actuator.motor_torque(delayed, data.qvel[self.rotor_dof], self.params.actuator, xp=jnp)
+        whole = jnp.floor(delay_steps)
+        frac = (delay_steps - whole).astype(history.dtype)
+        index = newest - whole.astype(jnp.int32)
+        a, b = history[index], history[jnp.maximum(index - 1, 0)]
+        delayed = (1 - frac) * a + frac * b
+        out = actuator.motor_torque(delayed, data.qvel[self.rotor_dof], act, xp=jnp)
         ctrl = data.ctrl.at[self.actuator_ids].set(out.torque)
         # Cast back: under jax_enable_x64 MJX promotes some float32 arrays to float64.
-        data = _cast_floats(mjx.step(self.mjx_model, data.replace(ctrl=ctrl)), self.dtype)
+        data = _cast_floats(mjx.step(model, data.replace(ctrl=ctrl)), self.dtype)
         return (data, history), (out.current, out.saturated)
 
-    def _single_step(self, data, history, rng, diverged, command):
+    def step_one(self, state: SimState, motor_current: jax.Array) -> SimState:
+        """One control period of one robot (unbatched; jit/vmap-safe): `motor_current` (18,) in A."""
+        data, history, variation = state.data, state.command_history, state.variation
+        command = motor_current.astype(self.dtype)
+        model = self.model_for(variation)
+        nominal = self.params.actuator
+        # k_t = V / omega_no_load (ActuatorParams.torque_constant): scaling k_t scales the back-EMF too.
+        act = dataclasses.replace(
+            nominal, no_load_speed_rpm=nominal.no_load_speed_rpm / variation.torque_constant_scale
+        )
+        delay_steps = variation.delay / self.params.sim.sim_dt
+
         def substep(carry, _):
             data, history = carry
             history = jnp.concatenate([history[1:], command[None]], axis=0)
-            return self._physics_substep((data, history), None)
+            return self._physics_substep(model, act, delay_steps, (data, history), None)
 
         (new_data, history), (current, saturated) = jax.lax.scan(
             substep, (data, history), None, length=self.n_substeps
         )
         finite = jnp.all(jnp.isfinite(new_data.qpos)) & jnp.all(jnp.isfinite(new_data.qvel))
         new_data = jax.tree_util.tree_map(lambda n, o: jnp.where(finite, n, o), new_data, data)
-        rng, noise_key = jax.random.split(rng)
+        rng, noise_key = jax.random.split(state.rng)
         applied = jnp.where(finite, current[-1], 0.0)
-        readings = self._readings(new_data, noise_key, applied, jnp.any(saturated, axis=0))
-        return new_data, history, rng, diverged | ~finite, readings
+        readings = self._readings(new_data, noise_key, applied, jnp.any(saturated, axis=0), variation)
+        return state.replace(
+            data=new_data,
+            command_history=history,
+            rng=rng,
+            diverged=state.diverged | ~finite,
+            readings=readings,
+        )
 
     def _step(self, state: SimState, motor_current: jax.Array) -> SimState:
         batch = state.diverged.shape[0]
@@ -172,37 +269,37 @@ class HexapodSim:
             raise ValueError(
                 f"motor_current shape {motor_current.shape}; expected (batch, 18) = ({batch}, 18)"
             )
-        command = motor_current.astype(self.dtype)
-        data, history, rng, diverged, readings = jax.vmap(self._single_step)(
-            state.data, state.command_history, state.rng, state.diverged, command
-        )
-        return SimState(data=data, command_history=history, rng=rng, diverged=diverged, readings=readings)
+        return jax.vmap(self.step_one)(state, motor_current)
 
     # --- sensors -----------------------------------------------------------------------------
-    def _readings(self, data: mjx.Data, rng: jax.Array, current, saturated) -> Readings:
+    def _readings(self, data: mjx.Data, rng: jax.Array, current, saturated, variation) -> Readings:
         sp = self.params.sensor
         k_gyro, k_acc, k_rp = jax.random.split(rng, 3)
-        motor_counts = sp.motor_encoder_counts * self.params.actuator.gear_ratio
+        coarse, noise = variation.encoder_step_scale, variation.noise_scale
+        motor_counts = sp.motor_encoder_counts * self.params.actuator.gear_ratio / coarse
         gyro = data.sensordata[self.gyro_adr : self.gyro_adr + 3]
         accel = data.sensordata[self.accel_adr : self.accel_adr + 3]
         roll_pitch = roll_pitch_from_quat(data.xquat[self.torso_id])
         return Readings(
-            joint_angle=quantize(data.qpos[self.link_qpos], sp.joint_encoder_counts),
+            joint_angle=quantize(data.qpos[self.link_qpos], sp.joint_encoder_counts / coarse),
             motor_angle=quantize(data.qpos[self.rotor_qpos], motor_counts),
-            gyro=gyro + sp.gyro_noise * jax.random.normal(k_gyro, (3,), gyro.dtype),
-            accelerometer=accel + sp.accelerometer_noise * jax.random.normal(k_acc, (3,), accel.dtype),
-            roll_pitch=roll_pitch + sp.roll_pitch_noise * jax.random.normal(k_rp, (2,), gyro.dtype),
+            gyro=gyro + noise * sp.gyro_noise * jax.random.normal(k_gyro, (3,), gyro.dtype),
+            accelerometer=accel
+            + noise * sp.accelerometer_noise * jax.random.normal(k_acc, (3,), accel.dtype),
+            roll_pitch=roll_pitch + noise * sp.roll_pitch_noise * jax.random.normal(k_rp, (2,), gyro.dtype),
             motor_current=current,
             current_saturated=saturated,
         )
 
     # --- helpers -----------------------------------------------------------------------------
     def spring_deflection(self, state: SimState) -> jax.Array:
-        """True spring deflection q_sea - phi per joint (batch, 18), q_sea = [th1, th2, vth3]."""
-        q = state.data.qpos[:, self.link_qpos].reshape(-1, C.NUM_LEGS, 3)
+        """True spring deflection q_sea - phi per joint (..., 18), q_sea = [th1, th2, vth3]
+        (batched or single-robot state)."""
+        lead = state.data.qpos.shape[:-1]
+        q = state.data.qpos[..., self.link_qpos].reshape(*lead, C.NUM_LEGS, 3)
         q_sea = q.at[..., 2].add(q[..., 1])  # vartheta3 = theta2 + theta3 (eq. 4.3)
-        phi = state.data.qpos[:, self.rotor_qpos].reshape(-1, C.NUM_LEGS, 3)
-        return (q_sea - phi).reshape(-1, C.NUM_JOINTS)
+        phi = state.data.qpos[..., self.rotor_qpos].reshape(*lead, C.NUM_LEGS, 3)
+        return (q_sea - phi).reshape(*lead, C.NUM_JOINTS)
 
     def mj_data(self, state: SimState, index: int = 0) -> mujoco.MjData:
         """One environment's state as a C MuJoCo MjData (for inspection and comparison)."""

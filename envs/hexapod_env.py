@@ -1,0 +1,302 @@
+"""The functional hexapod environment with Brax's interface: `reset(rng) -> State`, `step(State,
+action) -> State`, one robot per call (batch with `jax.vmap` or brax.envs.wrappers.training).
+
+Each control step (``ctrl_dt`` = 4 ms): validate the action, resample the command when due,
+apply or end a push (``xfrc_applied`` on the torso), run the controller, step `HexapodSim` with
+its motor currents, then observe (`task.observations`), score (`task.reward_terms` times
+`RewardScales`, every scaled term logged in ``metrics``) and check the fall (`done`; the time
+limit is truncation, added by the wrappers: Brax's EpisodeWrapper, the gymnasium and rsl-rl
+front ends). Domain randomization (`randomize.sample_variation`) is drawn in every `reset`.
+
+Tasks (`TaskParams.task`):
+
+* ``residual`` (36 actions in [-1, 1]): the thesis walking controller runs as the base and the
+  action adds a `walking.Residual`: foot-target offsets (18, times ``foot_offset_scale``) and
+  motor currents (18, times ``current_scale``). A zero action reproduces the base controller
+  exactly (tests/test_envs.py).
+* ``plain`` (18 actions): joint reference offsets from the home pose (times ``joint_scale``),
+  tracked by the thesis joint controllers (Table 7.1); no gait or body control.
+
+Action handling (documented, flagged, never silent): a non-finite action element is replaced by
+0 and flagged in ``metrics["action_nonfinite"]``; elements outside [-1, 1] are clipped and
+flagged in ``metrics["action_clipped"]`` (per robot, this step). The gymnasium front end
+refuses such actions with an error instead.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from brax.envs.base import Env, State
+
+from hexapod_mjx import constants as C
+from hexapod_mjx import kinematics
+from hexapod_mjx.controllers import gait, joint_control, walking
+from hexapod_mjx.envs import randomize, task
+from hexapod_mjx.params import TerrainParams
+from hexapod_mjx.sim import HexapodSim, roll_pitch_from_quat
+
+CONTACT_DISTANCE = 1e-3  # m: a foot closer than this to the ground is in contact (privileged)
+FLAG_METRICS = ("action_nonfinite", "action_clipped")
+
+
+def _cast(tree: Any, dtype: Any) -> Any:
+    """Floating leaves to the env dtype: keeps scan carries stable under jax_enable_x64."""
+    return jax.tree_util.tree_map(
+        lambda x: x.astype(dtype) if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating) else x, tree
+    )
+
+
+class HexapodEnv(Env):
+    """The SEA hexapod locomotion task (see the module docstring).
+
+    Args:
+      task_params: the task (`task.TaskParams`).
+      ctrl: the thesis controller (its `robot` is the simulated robot; the residual base).
+      randomization: per-reset ranges (`randomize.RandomizationParams`), used when
+        ``task_params.randomize``.
+      terrain: replaces ``ctrl.robot.terrain`` (flat, heightfield, steps), or None.
+      dtype: jnp.float32 (default) or jnp.float64.
+    """
+
+    def __init__(
+        self,
+        task_params: task.TaskParams | None = None,
+        ctrl: walking.WalkingController | None = None,
+        randomization: randomize.RandomizationParams | None = None,
+        terrain: TerrainParams | None = None,
+        dtype: Any = jnp.float32,
+    ):
+        self.task = task_params or task.TaskParams()
+        ctrl = ctrl or walking.WalkingController()
+        if terrain is not None:
+            ctrl = dataclasses.replace(ctrl, robot=ctrl.robot.replace(terrain=terrain))
+        self.ctrl = ctrl
+        self.randomization = randomization or randomize.RandomizationParams()
+        self.sim = HexapodSim(ctrl.robot, dtype)
+        self.dtype = self.sim.dtype
+        robot = ctrl.robot
+        self.dt = robot.sim.ctrl_dt
+        self.standing_height = robot.pose.standing_height
+        m = self.sim.mj_model
+        self.foot_geoms = np.array([m.geom(g).id for g in C.FOOT_GEOMS])
+        self.home_joint = np.asarray(self.sim.home_qpos[self.sim.link_qpos])
+        self.home_motor = np.asarray(self.sim.home_qpos[self.sim.rotor_qpos])
+        leg = robot.leg
+        self.joint_range = np.tile(np.array([leg.theta1_range, leg.theta2_range, leg.theta3_range]), (6, 1))
+        self.home_dynamic = np.tile(robot.home_dynamic_angles(), C.NUM_LEGS)
+        obs = jax.eval_shape(self.reset, jax.random.PRNGKey(0)).obs
+        self._observation_size = {k: v.shape for k, v in obs.items()}
+
+    # --- Brax Env interface ----------------------------------------------------------------------
+    @property
+    def observation_size(self) -> dict[str, tuple[int, ...]]:
+        return self._observation_size
+
+    @property
+    def action_size(self) -> int:
+        return self.task.action_size
+
+    @property
+    def backend(self) -> str:
+        return "mjx"
+
+    # --- reset -----------------------------------------------------------------------------------
+    def reset(self, rng: jax.Array) -> State:
+        """A new episode: fresh randomization, pose, command and push timer."""
+        k_var, k_pose, k_sim, k_cmd, k_push, k_next = jax.random.split(rng, 6)
+        t = self.task
+        if t.randomize:
+            variation = randomize.sample_variation(k_var, self.sim, self.randomization)
+        else:
+            variation = self.sim.nominal_variation()
+        qpos = randomize.random_pose(k_pose, self.sim, t.joint_noise)
+        sim_state = self.sim.init_one(k_sim, variation, qpos)
+        zeros_a = jnp.zeros((self.action_size,), self.dtype)
+        r = sim_state.readings
+        info = {
+            "controller": walking.init_walking(self.ctrl, jnp),
+            "command": task.sample_command(k_cmd, t, self.dtype),
+            "command_time": jnp.asarray(t.command_seconds, self.dtype),
+            "push_time": jax.random.uniform(k_push, (), self.dtype, *t.push_interval),
+            "push_remaining": jnp.zeros((), self.dtype),
+            "push_force": jnp.zeros((3,), self.dtype),
+            "last_action": zeros_a,
+            "prev_joint": r.joint_angle,
+            "prev_motor": r.motor_angle,
+            "prev_feet": sim_state.data.geom_xpos[self.foot_geoms],
+            "rng": k_next,
+            "time": jnp.zeros((), self.dtype),
+        }
+        obs, _ = self._observe(sim_state, info, zeros_a)
+        zero = jnp.zeros((), self.dtype)
+        metrics = {name: zero for name in dataclasses.asdict(t.rewards)}
+        metrics.update({name: zero for name in FLAG_METRICS})
+        metrics.update({"speed": zero, "power_w": zero})
+        state = State(pipeline_state=sim_state, obs=obs, reward=zero, done=zero, metrics=metrics, info=info)
+        return _cast(state, self.dtype)
+
+    # --- step ------------------------------------------------------------------------------------
+    def step(self, state: State, action: jax.Array) -> State:
+        """One control step of one robot; `action` (action_size,) in [-1, 1]."""
+        t = self.task
+        if action.shape != (self.action_size,):
+            raise ValueError(f"action shape {action.shape}; expected ({self.action_size},)")
+        action = action.astype(self.dtype)
+        nonfinite = ~jnp.isfinite(action)
+        action = jnp.where(nonfinite, 0.0, action)
+        clipped = jnp.abs(action) > 1.0
+        action = jnp.clip(action, -1.0, 1.0)
+        info = dict(state.info)
+        rng, k_cmd, k_dir, k_mag, k_push = jax.random.split(info["rng"], 5)
+        # command resampling
+        due = info["command_time"] <= 0.0
+        info["command"] = jnp.where(due, task.sample_command(k_cmd, t, self.dtype), info["command"])
+        info["command_time"] = jnp.where(due, t.command_seconds, info["command_time"]) - self.dt
+        # pushes: a horizontal force on the torso for push_seconds, every push_interval
+        start = (info["push_time"] <= 0.0) & (t.push_force > 0.0)
+        angle = jax.random.uniform(k_dir, (), self.dtype, 0.0, 2 * jnp.pi)
+        magnitude = jax.random.uniform(k_mag, (), self.dtype, 0.0, t.push_force)
+        new_force = magnitude * jnp.stack([jnp.cos(angle), jnp.sin(angle), 0.0 * angle])
+        info["push_force"] = jnp.where(start, new_force, info["push_force"])
+        info["push_remaining"] = jnp.where(start, t.push_seconds, info["push_remaining"])
+        next_push = jax.random.uniform(k_push, (), self.dtype, *t.push_interval)
+        info["push_time"] = jnp.where(info["push_time"] <= 0.0, next_push, info["push_time"]) - self.dt
+        pushing = info["push_remaining"] > 0.0
+        force = jnp.where(pushing, info["push_force"], 0.0)
+        info["push_remaining"] = info["push_remaining"] - self.dt
+        sim_state = state.pipeline_state
+        xfrc = sim_state.data.xfrc_applied.at[self.sim.torso_id, :3].set(force)
+        sim_state = sim_state.replace(data=sim_state.data.replace(xfrc_applied=xfrc))
+        # controller and physics
+        controller, current = self._control(info["controller"], sim_state, info["command"], action)
+        new_sim = self.sim.step_one(sim_state, current)
+        info["controller"] = controller
+        # observe, score, terminate
+        obs, quantities = self._observe(new_sim, {**info, "push_force": force}, action)
+        r = new_sim.readings
+        true_rp = quantities["roll_pitch"]
+        is_fallen = task.fallen(quantities["height"], true_rp, self.standing_height, t) | new_sim.diverged
+        terms = task.reward_terms(
+            t,
+            velocity_body=quantities["velocity_body"],
+            yaw_rate=quantities["yaw_rate"],
+            command=info["command"],
+            roll_pitch=true_rp,
+            height=quantities["height"],
+            standing_height=self.standing_height,
+            motor_torque=new_sim.data.actuator_force[self.sim.actuator_ids],
+            motor_velocity=new_sim.data.qvel[self.sim.rotor_dof],
+            action=action,
+            last_action=state.info["last_action"],
+            foot_velocity=quantities["foot_velocity"],
+            foot_contact=quantities["foot_contact"],
+            joint_angle=new_sim.data.qpos[self.sim.link_qpos],
+            joint_range=jnp.asarray(self.joint_range, self.dtype),
+            spring_deflection=self.sim.spring_deflection(new_sim),
+            fallen=is_fallen,
+        )
+        reward, scaled = task.scaled_reward(terms, t.rewards)
+        obs_finite = jnp.all(jnp.isfinite(obs["privileged_state"]))
+        done = is_fallen | ~obs_finite
+        obs = jax.tree_util.tree_map(lambda x: jnp.where(obs_finite, x, 0.0), obs)
+        metrics = dict(state.metrics)
+        metrics.update(scaled)
+        metrics["action_nonfinite"] = jnp.any(nonfinite).astype(self.dtype)
+        metrics["action_clipped"] = jnp.any(clipped).astype(self.dtype)
+        metrics["speed"] = jnp.linalg.norm(quantities["velocity_body"])
+        metrics["power_w"] = terms["power"]
+        info.update(
+            last_action=action,
+            prev_joint=r.joint_angle,
+            prev_motor=r.motor_angle,
+            prev_feet=new_sim.data.geom_xpos[self.foot_geoms],
+            rng=rng,
+            time=info["time"] + self.dt,
+        )
+        new = state.replace(
+            pipeline_state=new_sim,
+            obs=obs,
+            reward=jnp.where(obs_finite, reward, 0.0),
+            done=done.astype(self.dtype),
+            metrics=metrics,
+            info=info,
+        )
+        return _cast(new, self.dtype)
+
+    # --- pieces ----------------------------------------------------------------------------------
+    def _control(self, controller, sim_state, command, action):
+        """The motor currents (18,) of the task's controller for this action."""
+        r = sim_state.readings
+        robot = self.ctrl.robot
+        if self.task.task == "plain":
+            q_ref = jnp.asarray(self.home_dynamic, self.dtype) + self.task.joint_scale * action
+            q = kinematics.dynamic_angles(r.joint_angle.reshape(C.NUM_LEGS, 3), jnp).reshape(-1)
+            zeros = jnp.zeros_like(q_ref)
+            joint_state, current = joint_control.joint_control_step(
+                controller.joint, q_ref, q, zeros, zeros, self.ctrl.joint, self.dt, jnp, act=robot.actuator
+            )
+            gait_cmd = gait.gait_command(self.ctrl.gait, command[0], command[1], command[2], xp=jnp)
+            gait_state = gait.gait_step(controller.gait, gait_cmd, self.ctrl.gait, robot, self.dt, jnp)
+            return controller._replace(joint=joint_state, gait=gait_state), current
+        residual = walking.Residual(
+            foot_offset=self.task.foot_offset_scale * action[:18].reshape(C.NUM_LEGS, 3),
+            current=self.task.current_scale * action[18:],
+        )
+        return self._base_tick(controller, r, command, residual)
+
+    def _base_tick(self, controller, readings, command, residual):
+        meas = walking.Measurements(
+            readings.joint_angle, readings.motor_angle, readings.gyro, readings.roll_pitch
+        )
+        gait_cmd = gait.gait_command(self.ctrl.gait, command[0], command[1], command[2], xp=jnp)
+        controller, current, _ = walking.walking_step(controller, meas, gait_cmd, self.ctrl, jnp, residual)
+        return controller, current
+
+    def _observe(self, sim_state, info, action) -> tuple[dict[str, jax.Array], dict[str, jax.Array]]:
+        data, r = sim_state.data, sim_state.readings
+        quat = data.qpos[3:7]
+        w, x, y, z = quat[0], quat[1], quat[2], quat[3]
+        yaw = jnp.arctan2(2 * (w * z + x * y), 1 - 2 * (y**2 + z**2))
+        rot = data.xmat[self.sim.torso_id]
+        angular_world = rot @ data.qvel[3:6]  # free-joint angular velocity is in the body frame
+        velocity_body = task.rotate_to_body(data.qvel[:2], yaw)
+        feet = data.geom_xpos[self.foot_geoms]
+        foot_velocity = (feet[:, :2] - info["prev_feet"][:, :2]) / self.dt
+        contact = data.contact
+        near = (contact.dist < CONTACT_DISTANCE)[:, None]
+        touches = (contact.geom[:, :, None] == self.foot_geoms[None, None, :]).any(axis=1) & near
+        foot_contact = jnp.any(touches, axis=0).astype(self.dtype)
+        height = data.qpos[2]
+        roll_pitch = roll_pitch_from_quat(quat)
+        obs = task.observations(
+            gyro=r.gyro,
+            roll_pitch=r.roll_pitch,
+            joint=r.joint_angle - self.home_joint,
+            motor=r.motor_angle - self.home_motor,
+            joint_rate=(r.joint_angle - info["prev_joint"]) / self.dt,
+            motor_rate=(r.motor_angle - info["prev_motor"]) / self.dt,
+            gait_phase=info["controller"].gait.phase,
+            command=info["command"],
+            last_action=action,
+            base_velocity=jnp.concatenate([velocity_body, data.qvel[2:3]]),
+            base_angular_velocity=data.qvel[3:6],
+            height=height,
+            foot_contact=foot_contact,
+            spring_deflection=self.sim.spring_deflection(sim_state),
+            physics=randomize.variation_features(sim_state.variation, self.sim),
+            push_force=info["push_force"],
+        )
+        quantities = {
+            "velocity_body": velocity_body,
+            "yaw_rate": angular_world[2],
+            "height": height,
+            "roll_pitch": roll_pitch,
+            "foot_velocity": foot_velocity,
+            "foot_contact": foot_contact,
+        }
+        return obs, quantities
