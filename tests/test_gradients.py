@@ -13,12 +13,13 @@ encoders of 2^40 counts/rev (quantization steps of 6e-12 rad: the objective is s
 objective is the mean squared joint tracking error over 1 s. `jax.grad` with respect to a joint
 feedback gain scale, a feedforward inertia scale, the body roll/pitch spring and the gait's step
 height agrees with central finite differences (relative step 1e-3) to ~1e-6 (truncation, O(h^2));
-asserted within 1e-4. (The height spring k_height acts on no leg in the air: its derivative is 0.)
+asserted within 1e-4.
 
 Full problem (float32, default 4096-count encoders): two robots walk 1 s on the ground; the
 objective is -forward distance + a roll/pitch penalty. Its gradient with respect to k_height,
 k_roll_pitch, step_height and the joint gain scale is finite and nonzero. Finite differences do
-not match it (contact events and float32 make the objective rough at any useful step); not asserted.
+not match it, even in float64: contact events make the objective jump (central differences grow
+like 1 / step, 1e-1 ... 1e-4 relative), so only the pathwise derivative is checked.
 
 Each gradient is one compile of grad-of-scan-of-MJX: about 1-2 min on a 2-core CPU.
 """
