@@ -18,6 +18,7 @@ later resets of robot i draw from its own key stream.
 
 from __future__ import annotations
 
+import math
 from typing import Any, NamedTuple
 
 import jax
@@ -73,8 +74,8 @@ class BatchedEnv:
         if autoreset not in AUTORESET_MODES:
             raise ValueError(f"autoreset = {autoreset!r}; allowed: one of {AUTORESET_MODES}")
         seconds = env.task.episode_seconds if episode_seconds is None else episode_seconds
-        if not seconds > 0:
-            raise ValueError(f"episode_seconds = {seconds!r}; allowed range: > 0 s")
+        if not (seconds > 0 and math.isfinite(seconds)):
+            raise ValueError(f"episode_seconds = {seconds!r}; allowed range: finite, > 0 s")
         self.env = env
         self.num_envs = num_envs
         self.autoreset = autoreset

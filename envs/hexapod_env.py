@@ -143,9 +143,20 @@ class HexapodEnv(Env):
     # --- step ------------------------------------------------------------------------------------
     def step(self, state: State, action: jax.Array) -> State:
         """One control step of one robot; `action` (action_size,) in [-1, 1]."""
-        t = self.task
         if action.shape != (self.action_size,):
             raise ValueError(f"action shape {action.shape}; expected ({self.action_size},)")
+        return self._transition(state, action, use_action=True)
+
+    def step_base(self, state: State) -> State:
+        """One step of the residual task's base alone: the thesis controller with no residual
+        (the action channels do not exist; ``last_action`` stays zero). `step` with a zero
+        action gives the same state bit for bit (tests/test_envs.py)."""
+        if self.task.task != "residual":
+            raise ValueError(f"step_base: TaskParams.task = {self.task.task!r}; allowed: 'residual'")
+        return self._transition(state, jnp.zeros((self.action_size,), self.dtype), use_action=False)
+
+    def _transition(self, state: State, action: jax.Array, use_action: bool) -> State:
+        t = self.task
         action = action.astype(self.dtype)
         nonfinite = ~jnp.isfinite(action)
         action = jnp.where(nonfinite, 0.0, action)
@@ -173,7 +184,9 @@ class HexapodEnv(Env):
         xfrc = sim_state.data.xfrc_applied.at[self.sim.torso_id, :3].set(force)
         sim_state = sim_state.replace(data=sim_state.data.replace(xfrc_applied=xfrc))
         # controller and physics
-        controller, current = self._control(info["controller"], sim_state, info["command"], action)
+        controller, current = self._control(
+            info["controller"], sim_state, info["command"], action, use_action
+        )
         new_sim = self.sim.step_one(sim_state, current)
         info["controller"] = controller
         # observe, score, terminate
@@ -229,8 +242,9 @@ class HexapodEnv(Env):
         return _cast(new, self.dtype)
 
     # --- pieces ----------------------------------------------------------------------------------
-    def _control(self, controller, sim_state, command, action):
-        """The motor currents (18,) of the task's controller for this action."""
+    def _control(self, controller, sim_state, command, action, use_action=True):
+        """The motor currents (18,) of the task's controller for this action (residual task with
+        ``use_action`` False: the base controller alone)."""
         r = sim_state.readings
         robot = self.ctrl.robot
         if self.task.task == "plain":
@@ -267,7 +281,7 @@ class HexapodEnv(Env):
         velocity_body = task.rotate_to_body(data.qvel[:2], yaw)
         feet = data.geom_xpos[self.foot_geoms]
         foot_velocity = (feet[:, :2] - info["prev_feet"][:, :2]) / self.dt
-        contact = data.contact
+        contact = data._impl.contact if hasattr(data, "_impl") else data.contact  # MJX 3.17 moved it
         near = (contact.dist < CONTACT_DISTANCE)[:, None]
         touches = (contact.geom[:, :, None] == self.foot_geoms[None, None, :]).any(axis=1) & near
         foot_contact = jnp.any(touches, axis=0).astype(self.dtype)

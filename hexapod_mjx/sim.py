@@ -217,13 +217,12 @@ class HexapodSim:
     # --- step --------------------------------------------------------------------------------
     def _physics_substep(self, model, act, delay_steps, carry, _):
         data, history = carry
-        # Delay line: the current commanded `delay` seconds ago, linearly interpolated (7.1.1).
-        newest = history.shape[0] - 1
-        whole = jnp.floor(delay_steps)
-        frac = (delay_steps - whole).astype(history.dtype)
-        index = newest - whole.astype(jnp.int32)
-        a, b = history[index], history[jnp.maximum(index - 1, 0)]
-        delayed = (1 - frac) * a + frac * b
+        # Delay line: the current commanded `delay` seconds ago, linearly interpolated (7.1.1),
+        # written as hat-function weights over the history (no gather: vmap/grad/x64-safe).
+        slots = jnp.arange(history.shape[0], dtype=history.dtype)
+        position = (history.shape[0] - 1) - delay_steps.astype(history.dtype)
+        weights = jnp.maximum(0.0, 1.0 - jnp.abs(slots - position))
+        delayed = weights @ history
         out = actuator.motor_torque(delayed, data.qvel[self.rotor_dof], act, xp=jnp)
         ctrl = data.ctrl.at[self.actuator_ids].set(out.torque)
         # Cast back: under jax_enable_x64 MJX promotes some float32 arrays to float64.

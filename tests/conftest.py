@@ -1,5 +1,12 @@
 """Shared test setup: 64-bit JAX available (the simulator still defaults to float32) and JAX's
-persistent compilation cache, so each MJX program compiles once per machine."""
+persistent compilation cache, so each MJX program compiles once per machine.
+
+tests/float32/ runs in its own process with 64-bit JAX off (`test_float32_suite.py` starts it
+with HEXAPOD_FLOAT32_TESTS=1): Brax's training wrappers need JAX's default float to be the env's
+float32, and switching x64 off and on inside one process is not safe (JAX's internal caches keep
+traces of index arithmetic from one mode and reuse them in the other: "lax.add requires
+arguments to have the same dtypes, got int32, int64").
+"""
 
 from __future__ import annotations
 
@@ -8,7 +15,11 @@ import pathlib
 
 import jax
 
-jax.config.update("jax_enable_x64", True)
+FLOAT32_RUN = os.environ.get("HEXAPOD_FLOAT32_TESTS") == "1"
+collect_ignore = [] if FLOAT32_RUN else ["float32"]
+
+if not FLOAT32_RUN:
+    jax.config.update("jax_enable_x64", True)
 _CACHE = pathlib.Path(
     os.environ.get("HEXAPOD_JAX_CACHE", pathlib.Path(__file__).parent.parent / ".jax_cache")
 )

@@ -3,7 +3,7 @@
 "privileged_state"), which needs the `jax.device_put_replicated` shim of
 `hexapod_mjx.envs.brax_compat` on JAX 0.10.
 
-These run with 64-bit JAX off (conftest turns it on for the session): Brax's EpisodeWrapper
+These run with 64-bit JAX off, in their own process (tests/test_float32_suite.py): Brax's EpisodeWrapper
 creates its counters (``steps``, ``truncation``, ``episode_done``, the episode metrics) with
 ``jnp.zeros``, i.e. in JAX's default float, and then overwrites ``truncation``/``episode_done``
 with values of the env's ``done`` dtype. Under x64 the default float is float64 while the env is
@@ -29,12 +29,6 @@ EPISODE = 16
 NUM_ENVS = 4
 
 
-@pytest.fixture
-def float32_jax():
-    with jax.enable_x64(False):
-        yield
-
-
 @pytest.fixture(scope="module")
 def env():
     return HexapodEnv()
@@ -53,7 +47,7 @@ def test_shim_restores_device_put_replicated():
         brax_compat.device_put_replicated(tree, [])
 
 
-def test_training_wrap_reset_step_truncation(env, float32_jax):
+def test_training_wrap_reset_step_truncation(env):
     from brax.envs.wrappers import training
 
     wrapped = training.wrap(env, episode_length=EPISODE, action_repeat=1)
@@ -82,7 +76,7 @@ def test_training_wrap_reset_step_truncation(env, float32_jax):
     assert step._cache_size() == 1  # the wrapped state keeps its dtypes: one compiled step
 
 
-def test_ppo_train_smoke_dict_obs(env, float32_jax):
+def test_ppo_train_smoke_dict_obs(env):
     from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.agents.ppo import train as ppo
 
@@ -121,3 +115,7 @@ def test_ppo_train_smoke_dict_obs(env, float32_jax):
     obs = {k: jnp.zeros(shape) for k, shape in env.observation_size.items()}
     action, _ = policy(obs, jax.random.PRNGKey(2))
     assert action.shape == (env.action_size,) and np.all(np.abs(np.asarray(action)) <= 1.0)
+
+
+def test_this_process_runs_with_64_bit_jax_off():
+    assert not jax.config.jax_enable_x64

@@ -1,0 +1,263 @@
+"""The functional env and its pieces: zero residual = base controller, randomization reaches the
+physics, pushes, commands, action handling, termination vs truncation, reward terms by hand."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hexapod_mjx.controllers import gait, walking
+from hexapod_mjx.controllers.stand import HoldGains, hold_current, home_hold_reference
+from hexapod_mjx.envs import randomize, task
+from hexapod_mjx.envs.batched import BatchedEnv
+from hexapod_mjx.envs.hexapod_env import HexapodEnv
+from hexapod_mjx.eval.walk import closed_loop_scan
+from hexapod_mjx.params import HexapodParams
+from hexapod_mjx.sim import HexapodSim
+
+STRAIGHT = task.TaskParams(
+    vx_range=(0.1, 0.1), vy_range=(0.0, 0.0), yaw_rate_range=(0.0, 0.0), command_seconds=100.0
+)
+
+
+@pytest.fixture(scope="module")
+def env() -> HexapodEnv:
+    return HexapodEnv(STRAIGHT)
+
+
+@pytest.fixture(scope="module")
+def zero_action_rollout(env):
+    """Two randomized robots, 0.6 s: zero residual action, the base controller alone
+    (`step_base`), and the walking rollout of eval.walk from the same states."""
+    states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(3), 2))
+    zero = jnp.zeros((2, env.action_size))
+
+    def rollout(step):
+        @jax.jit
+        def run(states):
+            def body(s, _):
+                s = step(s)
+                return s, s.pipeline_state.data.qpos
+
+            return jax.lax.scan(body, states, None, length=150)
+
+        final, qpos = run(states)
+        return final, np.asarray(qpos)
+
+    final, qpos = rollout(lambda s: jax.vmap(env.step)(s, zero))
+    _, qpos_base = rollout(jax.vmap(env.step_base))
+    command = states.info["command"][0]
+    one = gait.gait_command(env.ctrl.gait, command[0], command[1], command[2], xp=jnp)
+    commands = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (150, 2, *x.shape)), one)
+    cstate = jax.vmap(lambda _: walking.init_walking(env.ctrl, jnp))(jnp.arange(2))
+    walk = closed_loop_scan(env.sim, env.ctrl, states.pipeline_state, cstate, commands)
+    return qpos, qpos_base, np.asarray(walk.base), final
+
+
+def test_zero_residual_is_the_base_controller_bit_for_bit(zero_action_rollout):
+    qpos, qpos_base, walk, final = zero_action_rollout
+    assert np.array_equal(qpos, qpos_base)  # same program but for the residual: bit for bit
+    # eval.walk's loop is a different XLA program (other fusion and FMA contraction; under the
+    # suite's x64 its controller state is float64, the env's float32), so only round-off
+    # separates it: 6e-11 m after one tick, ~1e-5 by 0.4 s; contact events then amplify it
+    # (7e-4 in the quaternion at 0.55 s), as in any chaotic contact rollout.
+    np.testing.assert_allclose(qpos[:100, :, :7], walk[:100], rtol=0, atol=1e-4)
+    np.testing.assert_allclose(qpos[..., :7], walk, rtol=0, atol=5e-3)
+    assert not bool(final.done.any())
+    assert np.abs(qpos[-1, :, :2] - qpos[0, :, :2]).max() > 0.01  # it walked (0.6 s, from standing)
+
+
+def test_randomization_is_redrawn_at_every_reset_within_its_ranges(env):
+    ranges = env.randomization
+    draws = jax.vmap(lambda k: env.reset(k).pipeline_state.variation)(
+        jax.random.split(jax.random.PRNGKey(0), 256)
+    )
+    nominal = env.sim.nominal_variation()
+    spring = np.asarray(draws.tendon_stiffness / nominal.tendon_stiffness)
+    friction = np.asarray(draws.pair_friction[:, :, 0])
+    delay = np.asarray(draws.delay)
+    for values, (lo, hi) in (
+        (spring, ranges.spring_scale),
+        (friction, ranges.friction),
+        (delay, ranges.delay),
+    ):
+        assert values.min() >= lo - 1e-6 and values.max() <= hi + 1e-6
+        assert values.min() < lo + 0.1 * (hi - lo) and values.max() > hi - 0.1 * (hi - lo)  # spread
+    assert np.all(friction == friction[:, :1])  # one friction per robot, all feet
+    again = env.reset(jax.random.PRNGKey(7)).pipeline_state.variation
+    other = env.reset(jax.random.PRNGKey(8)).pipeline_state.variation
+    assert np.array_equal(
+        again.tendon_stiffness, env.reset(jax.random.PRNGKey(7)).pipeline_state.variation.tendon_stiffness
+    )
+    assert not np.array_equal(again.tendon_stiffness, other.tendon_stiffness)
+    nominal_env = HexapodEnv(dataclasses.replace(STRAIGHT, randomize=False))
+    fixed = nominal_env.reset(jax.random.PRNGKey(7)).pipeline_state.variation
+    assert np.array_equal(fixed.tendon_stiffness, nominal.tendon_stiffness)
+
+
+def test_bad_randomization_ranges_are_rejected():
+    with pytest.raises(
+        ValueError, match=r"RandomizationParams.friction = \(1.0, 0.5\); allowed: low <= high"
+    ):
+        randomize.RandomizationParams(friction=(1.0, 0.5))
+    with pytest.raises(ValueError, match="RandomizationParams.delay"):
+        randomize.RandomizationParams(delay=(0.0, 0.5))
+
+
+def test_per_robot_delay_goes_through_the_delay_line():
+    """Two robots in one batch with 4 ms and 5 ms delays: a current step reaches the motor after
+    2 and 2.5 physics steps (linear interpolation), as the nominal 9 ms line of test_sim."""
+    params = HexapodParams().replace(sim=dict(ctrl_dt=0.002, fixed_base=True))
+    sim = HexapodSim(params, jnp.float64)
+    nominal = sim.nominal_variation()
+    variation = jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), nominal)
+    variation = variation.replace(delay=jnp.asarray([0.004, 0.005]))
+    state = sim.reset(jax.random.PRNGKey(0), 2, variation)
+    command = jnp.zeros((2, 18)).at[:, 0].set(1.0)
+    applied = []
+    for _ in range(5):
+        state = sim.step(state, command)
+        applied.append(np.asarray(state.readings.motor_current[:, 0]))
+    np.testing.assert_allclose(np.stack(applied).T, [[0, 0, 1, 1, 1], [0, 0, 0.5, 1, 1]], atol=1e-12)
+
+
+def test_randomized_mass_and_spring_stiffness_reach_the_physics():
+    """Hold the home pose: the static spring deflection is load / k_s, so 1.2 x every mass
+    deflects joint 2 by 1.2 x and 1.25 x k_s by 0.8 x the nominal robot's."""
+    params = HexapodParams()
+    sim = HexapodSim(params)
+    nominal = sim.nominal_variation()
+    variation = jax.tree_util.tree_map(lambda x: jnp.stack([x, x, x]), nominal)
+    variation = variation.replace(
+        body_mass=variation.body_mass.at[1].multiply(1.2),
+        body_inertia=variation.body_inertia.at[1].multiply(1.2),
+        tendon_stiffness=variation.tendon_stiffness.at[2].multiply(1.25),
+    )
+    ref = home_hold_reference(params, xp=jnp)
+
+    @jax.jit
+    def run(state):
+        def body(state, _):
+            phi, dphi = state.data.qpos[:, sim.rotor_qpos], state.data.qvel[:, sim.rotor_dof]
+            return sim.step(state, hold_current(phi, dphi, ref, HoldGains(), params)), None
+
+        return jax.lax.scan(body, state, None, length=500)[0]
+
+    final = run(sim.reset(jax.random.PRNGKey(0), 3, variation))
+    deflection2 = np.abs(np.asarray(sim.spring_deflection(final)).reshape(3, 6, 3)[..., 1]).mean(axis=1)
+    assert deflection2[1] / deflection2[0] == pytest.approx(1.2, rel=0.03)
+    assert deflection2[2] / deflection2[0] == pytest.approx(0.8, rel=0.03)
+
+
+def test_pushes_commands_and_action_flags(env):
+    pushy = HexapodEnv(
+        dataclasses.replace(
+            STRAIGHT, push_force=40.0, push_interval=(0.1, 0.1), push_seconds=0.02, command_seconds=0.05
+        )
+    )
+    step = jax.jit(pushy.step)
+    s = pushy.reset(jax.random.PRNGKey(1))
+    forces, commands = [], []
+    for _ in range(60):
+        s = step(s, jnp.zeros(pushy.action_size))
+        forces.append(np.asarray(s.pipeline_state.data.xfrc_applied[pushy.sim.torso_id]))
+        commands.append(np.asarray(s.info["command"]))
+    pushing = np.linalg.norm(np.stack(forces)[:, :3], axis=1) > 0
+    assert 9 <= pushing.sum() <= 11  # 0.02 s (5 ticks of 4 ms) at 0.1 s and 0.2 s
+    assert np.all(np.stack(forces)[:, 2:] == 0)  # horizontal, no torque
+    assert len({tuple(c) for c in commands}) == 1  # STRAIGHT: the ranges hold one command
+    # action handling: NaN -> 0 and flagged, out of range -> clipped and flagged
+    s0 = pushy.reset(jax.random.PRNGKey(2))
+    ref = step(s0, jnp.zeros(pushy.action_size))
+    bad = step(s0, jnp.zeros(pushy.action_size).at[3].set(jnp.nan))
+    assert np.array_equal(ref.pipeline_state.data.qpos, bad.pipeline_state.data.qpos)
+    assert float(bad.metrics["action_nonfinite"]) == 1.0 and float(ref.metrics["action_nonfinite"]) == 0.0
+    big = step(s0, jnp.zeros(pushy.action_size).at[20].set(3.0))
+    one = step(s0, jnp.zeros(pushy.action_size).at[20].set(1.0))
+    assert np.array_equal(big.pipeline_state.data.qpos, one.pipeline_state.data.qpos)
+    assert float(big.metrics["action_clipped"]) == 1.0 and float(one.metrics["action_clipped"]) == 0.0
+    with pytest.raises(ValueError, match=r"action shape \(5,\); expected \(36,\)"):
+        pushy.step(s0, jnp.zeros(5))
+
+
+def test_fall_terminates_and_time_limit_truncates(env):
+    """A 400 N shove topples the robot: `terminated`; a calm robot reaches the limit: `truncated`."""
+    shove = HexapodEnv(
+        dataclasses.replace(STRAIGHT, push_force=400.0, push_interval=(0.05, 0.05), push_seconds=0.3)
+    )
+    batch = BatchedEnv(shove, 2, episode_seconds=1.0)
+    state, _ = batch.reset(0)
+    ended = []
+    for _ in range(250):
+        state, result = batch.step(state, jnp.zeros((2, shove.action_size)))
+        ended.append((np.asarray(result.terminated), np.asarray(result.truncated)))
+    terminated = np.array([t for t, _ in ended])
+    assert terminated.any()
+    calm = BatchedEnv(env, 2, episode_seconds=0.2)
+    state, _ = calm.reset(0)
+    flags = []
+    for _ in range(50):
+        state, result = calm.step(state, jnp.zeros((2, env.action_size)))
+        flags.append((bool(result.terminated.any()), bool(result.truncated.all())))
+    assert (
+        flags[49] == (False, True) and not any(t for t, _ in flags[:49]) and not any(u for _, u in flags[:49])
+    )
+
+
+def test_reward_terms_by_hand():
+    t = task.TaskParams()
+    zeros18 = jnp.zeros(18)
+    common = dict(
+        yaw_rate=jnp.asarray(0.1),
+        command=jnp.asarray([0.1, 0.0, 0.1]),
+        roll_pitch=jnp.asarray([0.03, -0.04]),
+        height=jnp.asarray(0.285),
+        standing_height=0.295,
+        motor_torque=zeros18.at[0].set(2.0),
+        motor_velocity=zeros18.at[0].set(-1.5),
+        action=jnp.ones(36),
+        last_action=jnp.zeros(36),
+        foot_velocity=jnp.zeros((6, 2)).at[1].set([0.3, 0.4]),
+        foot_contact=jnp.asarray([1.0, 1.0, 0.0, 0.0, 0.0, 0.0]),
+        joint_angle=zeros18.at[4].set(10.0),
+        joint_range=jnp.tile(jnp.asarray([[-1.0, 1.0]]), (18, 1)),
+        spring_deflection=zeros18.at[5].set(-0.25),
+        fallen=jnp.asarray(False),
+    )
+    terms = task.reward_terms(t, velocity_body=jnp.asarray([0.1, 0.0]), **common)
+    assert float(terms["tracking_velocity"]) == pytest.approx(1.0)
+    assert float(terms["tracking_yaw_rate"]) == pytest.approx(1.0)
+    assert float(terms["orientation"]) == pytest.approx(0.0025)
+    assert float(terms["height"]) == pytest.approx(1e-4)
+    assert float(terms["power"]) == pytest.approx(3.0)  # |2 N m x -1.5 rad/s|
+    assert float(terms["action_rate"]) == pytest.approx(36.0)
+    assert float(terms["foot_slip"]) == pytest.approx(0.25)  # 0.5 m/s on a foot in contact
+    assert float(terms["joint_limits"]) == pytest.approx(10.0 - 0.9)
+    assert float(terms["spring_limits"]) == pytest.approx(0.05)
+    off = task.reward_terms(t, velocity_body=jnp.asarray([0.15, 0.0]), **common)
+    assert float(off["tracking_velocity"]) == pytest.approx(np.exp(-1.0))  # error = sigma
+    total, scaled = task.scaled_reward(terms, t.rewards)
+    assert float(total) == pytest.approx(sum(float(v) for v in scaled.values()))
+    assert float(scaled["power"]) == pytest.approx(-3e-3)
+
+
+def test_steps_terrain_is_blocks_of_random_height():
+    from hexapod_mjx.model import build_model
+
+    params = HexapodParams().replace(terrain=dict(kind="steps", roughness=0.04, step_width=0.5, size=2.0))
+    m = build_model(params)
+    n = m.hfield_nrow[0]
+    h = m.hfield_data.reshape(n, n) * m.hfield_size[0, 2]
+    xs = np.linspace(-2.0, 2.0, n)
+    r = np.hypot(*np.meshgrid(xs, xs))
+    far = r > 0.6
+    assert np.abs(h[r < 0.49]).max() == 0.0  # level start patch
+    assert 0.0 <= h.min() and h.max() <= 0.04 + 1e-9
+    # piecewise constant: within a block (0.5 m) neighbours are equal away from block edges
+    same = np.isclose(h[:, 1:], h[:, :-1])
+    assert same[far[:, 1:]].mean() > 0.85
+    assert len(np.unique(np.round(h[far], 6))) >= 20  # many different heights
