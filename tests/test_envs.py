@@ -261,3 +261,25 @@ def test_steps_terrain_is_blocks_of_random_height():
     same = np.isclose(h[:, 1:], h[:, :-1])
     assert same[far[:, 1:]].mean() > 0.85
     assert len(np.unique(np.round(h[far], 6))) >= 20  # many different heights
+
+
+def test_base_controller_walks_onto_steps():
+    """Four randomized robots walk 6 s at 0.1 m/s from the level start patch onto 2 cm blocks
+    without falling. The blind thesis controller is slowed by block edges (2026-12-13: 0.27,
+    0.42, 0.43 and 0.11 m travelled; the last stalls at an edge), the weakness the residual
+    policy is for."""
+    from hexapod_mjx.params import TerrainParams
+
+    rough = HexapodEnv(STRAIGHT, terrain=TerrainParams(kind="steps", roughness=0.02, size=3.0))
+    batch = BatchedEnv(rough, 4, episode_seconds=100.0)
+    state, _ = batch.reset(0)
+    fell = np.zeros(4, bool)
+    for _ in range(1500):
+        state, result = batch.step(state, jnp.zeros((4, rough.action_size)))
+        fell |= np.asarray(result.terminated)
+    qpos = np.asarray(state.env.pipeline_state.data.qpos)
+    feet = np.asarray(state.env.pipeline_state.data.geom_xpos[:, rough.foot_geoms])
+    assert not fell.any() and np.isfinite(np.asarray(state.env.obs["privileged_state"])).all()
+    assert np.linalg.norm(qpos[:, :2], axis=1).mean() > 0.2
+    radius = np.linalg.norm(feet[..., :2], axis=-1).max(axis=1)
+    assert (radius > 0.5).sum() >= 3, radius  # feet beyond the 0.5 m level patch, on the blocks
