@@ -184,28 +184,19 @@ def test_pushes_commands_and_action_flags(env):
         pushy.step(s0, jnp.zeros(5))
 
 
-def test_fall_terminates_and_time_limit_truncates(env):
-    """A 400 N shove topples the robot: `terminated`; a calm robot reaches the limit: `truncated`."""
+def test_a_fall_terminates():
+    """A 400 N shove topples the robot: `terminated`, not truncated (truncation: see the steps test)."""
     shove = HexapodEnv(
         dataclasses.replace(STRAIGHT, push_force=400.0, push_interval=(0.05, 0.05), push_seconds=0.3)
     )
     batch = BatchedEnv(shove, 2, episode_seconds=1.0)
     state, _ = batch.reset(0)
-    ended = []
-    for _ in range(250):
+    terminated, truncated = [], []
+    for _ in range(200):
         state, result = batch.step(state, jnp.zeros((2, shove.action_size)))
-        ended.append((np.asarray(result.terminated), np.asarray(result.truncated)))
-    terminated = np.array([t for t, _ in ended])
-    assert terminated.any()
-    calm = BatchedEnv(env, 2, episode_seconds=0.2)
-    state, _ = calm.reset(0)
-    flags = []
-    for _ in range(50):
-        state, result = calm.step(state, jnp.zeros((2, env.action_size)))
-        flags.append((bool(result.terminated.any()), bool(result.truncated.all())))
-    assert (
-        flags[49] == (False, True) and not any(t for t, _ in flags[:49]) and not any(u for _, u in flags[:49])
-    )
+        terminated.append(np.asarray(result.terminated))
+        truncated.append(np.asarray(result.truncated))
+    assert np.any(terminated) and not np.any(truncated)
 
 
 def test_reward_terms_by_hand():
@@ -271,15 +262,25 @@ def test_base_controller_walks_onto_steps():
     from hexapod_mjx.params import TerrainParams
 
     rough = HexapodEnv(STRAIGHT, terrain=TerrainParams(kind="steps", roughness=0.02, size=3.0))
-    batch = BatchedEnv(rough, 4, episode_seconds=100.0)
+    batch = BatchedEnv(rough, 4, episode_seconds=6.0)
     state, _ = batch.reset(0)
-    fell = np.zeros(4, bool)
-    for _ in range(1500):
+    fell, truncated = np.zeros(4, bool), []
+    for _ in range(1499):
         state, result = batch.step(state, jnp.zeros((4, rough.action_size)))
         fell |= np.asarray(result.terminated)
+        truncated.append(np.asarray(result.truncated))
     qpos = np.asarray(state.env.pipeline_state.data.qpos)
     feet = np.asarray(state.env.pipeline_state.data.geom_xpos[:, rough.foot_geoms])
     assert not fell.any() and np.isfinite(np.asarray(state.env.obs["privileged_state"])).all()
     assert np.linalg.norm(qpos[:, :2], axis=1).mean() > 0.2
     radius = np.linalg.norm(feet[..., :2], axis=-1).max(axis=1)
     assert (radius > 0.5).sum() >= 3, radius  # feet beyond the 0.5 m level patch, on the blocks
+    # the time limit: step 1500 of 6 s truncates every robot (same_step: reset to a new episode)
+    state, result = batch.step(state, jnp.zeros((4, rough.action_size)))
+    assert (
+        not np.any(truncated)
+        and np.asarray(result.truncated).all()
+        and not np.asarray(result.terminated).any()
+    )
+    assert np.asarray(state.steps).tolist() == [0, 0, 0, 0]
+    assert np.linalg.norm(np.asarray(state.env.pipeline_state.data.qpos[:, :2]), axis=1).max() < 0.01
