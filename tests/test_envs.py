@@ -156,7 +156,11 @@ def test_randomized_mass_and_spring_stiffness_reach_the_physics():
 def test_pushes_commands_and_action_flags(env):
     pushy = HexapodEnv(
         dataclasses.replace(
-            STRAIGHT, push_force=40.0, push_interval=(0.1, 0.1), push_seconds=0.02, command_seconds=0.05
+            task.TaskParams(),  # the default command ranges
+            push_force=40.0,
+            push_interval=(0.1, 0.1),
+            push_seconds=0.02,
+            command_seconds=0.05,
         )
     )
     step = jax.jit(pushy.step)
@@ -169,7 +173,12 @@ def test_pushes_commands_and_action_flags(env):
     pushing = np.linalg.norm(np.stack(forces)[:, :3], axis=1) > 0
     assert 9 <= pushing.sum() <= 11  # 0.02 s (5 ticks of 4 ms) at 0.1 s and 0.2 s
     assert np.all(np.stack(forces)[:, 2:] == 0)  # horizontal, no torque
-    assert len({tuple(c) for c in commands}) == 1  # STRAIGHT: the ranges hold one command
+    # resampled every 0.05 s (13 ticks) within the ranges: the first command and 4 more
+    assert len({tuple(c) for c in commands}) == 5
+    t = pushy.task
+    lo = [t.vx_range[0], t.vy_range[0], t.yaw_rate_range[0]]
+    hi = [t.vx_range[1], t.vy_range[1], t.yaw_rate_range[1]]
+    assert np.all((np.stack(commands) >= lo) & (np.stack(commands) <= hi))
     # action handling: NaN -> 0 and flagged, out of range -> clipped and flagged
     s0 = pushy.reset(jax.random.PRNGKey(2))
     ref = step(s0, jnp.zeros(pushy.action_size))
