@@ -619,6 +619,67 @@ class HexapodParams(Validated):
         return dataclasses.replace(self, **updates)
 
 
+def to_dict(obj: Any) -> dict[str, Any]:
+    """A nested parameter dataclass as plain JSON-ready data (tuples become lists).
+
+    Args:
+      obj: a frozen dataclass whose fields are numbers, strings, bools, tuples or dataclasses.
+    """
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if dataclasses.is_dataclass(value):
+            out[f.name] = to_dict(value)
+        elif isinstance(value, tuple):
+            out[f.name] = [float(v) for v in value]
+        elif isinstance(value, (bool, str)):
+            out[f.name] = value
+        else:
+            out[f.name] = value.item() if hasattr(value, "item") else value
+    return out
+
+
+def from_dict(cls: type, data: dict[str, Any], where: str | None = None) -> Any:
+    """Rebuilds ``cls`` from `to_dict` output; missing fields keep their defaults.
+
+    Every value passes the class's range checks. Raises ``ValueError`` naming the field for an
+    unknown key or a value of the wrong kind (a list where a number belongs, ...).
+    """
+    import typing
+
+    where = where or cls.__name__
+    if not isinstance(data, dict):
+        raise ValueError(f"{where}: expected a mapping of field names, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ValueError(f"{where}: unknown field(s) {', '.join(unknown)}; allowed: {', '.join(fields)}")
+    kwargs: dict[str, Any] = {}
+    for name, value in data.items():
+        hint = hints[name]
+        target = f"{where}.{name}"
+        if isinstance(hint, type) and dataclasses.is_dataclass(hint):
+            kwargs[name] = from_dict(hint, value, target)
+        elif typing.get_origin(hint) is tuple:
+            if not isinstance(value, (list, tuple)):
+                raise ValueError(f"{target} = {value!r}; expected a list of numbers")
+            kwargs[name] = tuple(float(v) for v in value)
+        elif hint is bool or hint is str:
+            if not isinstance(value, hint):
+                raise ValueError(f"{target} = {value!r}; expected a {hint.__name__}")
+            kwargs[name] = value
+        elif hint is int:
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ValueError(f"{target} = {value!r}; expected an integer")
+            kwargs[name] = value
+        else:
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ValueError(f"{target} = {value!r}; expected a number")
+            kwargs[name] = float(value)
+    return cls(**kwargs)
+
+
 def parameter_table(params: HexapodParams | None = None) -> str:
     """A Markdown table of every parameter with its value, unit, range, source and reasoning."""
     params = params or HexapodParams()

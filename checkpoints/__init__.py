@@ -1,0 +1,1 @@
+"""Parameter sets and policies shipped with hexapod-mjx (data; read with importlib.resources)."""
