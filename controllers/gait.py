@@ -111,8 +111,29 @@ class GaitParams(Validated):
         why="stance-weight ramps centred on the events (clipped to beta, 1 - beta); tripod sum 3",
     )
 
+    phase_shift: tuple[float, float, float, float, float, float] = param(
+        (0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+        unit="cycle",
+        lo=-0.5,
+        hi=0.5,
+        source="chosen",
+        why="added to the pattern's phase offsets Phi_k of legs 1-6 (eq. 5.1); 0: the preset. "
+        "Gait tuning moves them",
+    )
+
     def _check_relations(self) -> None:
         check_swing_time(self, self.duty_factor, f"GaitParams.pattern = {self.pattern!r}")
+        if len(self.phase_shift) != 6:
+            raise ValueError(
+                f"GaitParams.phase_shift has {len(self.phase_shift)} values; allowed: 6 (legs 1-6)"
+            )
+
+    def phase_offsets(self, xp: Any = np) -> Any:
+        """Phi_k (6,) of this gait: the pattern's preset plus ``phase_shift``, in [0, 1)."""
+        return xp.mod(
+            xp.asarray(gait_preset(self.pattern)[0]) + xp.stack([xp.asarray(v) for v in self.phase_shift]),
+            1.0,
+        )
 
 
 def shortest_cycle_time(gait: GaitParams, pattern: str) -> float:
@@ -182,9 +203,7 @@ def gait_command(
         ValueError: for an unknown pattern, or one whose swing at ``gait.cycle_time`` is shorter
         than ``gait.min_swing_time`` (see `check_swing_time`).
     """
-    phases, duty = (
-        (gait_preset(gait.pattern)[0], gait.duty_factor) if pattern is None else gait_preset(pattern)
-    )
+    phases, duty = (gait.phase_offsets(xp), gait.duty_factor) if pattern is None else gait_preset(pattern)
     if pattern is not None:
         check_swing_time(gait, duty, f"gait_command pattern {pattern!r}")
     velocity = xp.stack([xp.asarray(v) for v in (vx, vy, yaw_rate)]) * 1.0
@@ -192,10 +211,10 @@ def gait_command(
 
 
 def initial_state(gait: GaitParams, xp: Any = np) -> GaitState:
-    """Standing start: phase 0, the offsets of ``gait.pattern``, ``gait.duty_factor``, zero velocity."""
+    """Standing start: phase 0, `GaitParams.phase_offsets`, ``gait.duty_factor``, zero velocity."""
     return GaitState(
         phase=xp.asarray(0.0),
-        offsets=xp.asarray(gait_preset(gait.pattern)[0]),
+        offsets=gait.phase_offsets(xp),
         duty_factor=xp.asarray(gait.duty_factor),
         velocity=xp.zeros(3),
     )
@@ -236,7 +255,7 @@ def gait_step(
 
 def nominal_foot_positions(robot_params: HexapodParams, xp: Any = np) -> Any:
     """Home foot centres p_k in the body frame (6, 3): radius zeta_r, height zeta_z (eq. 5.5-5.7)."""
-    home = xp.asarray(robot_params.home_foot_target())
+    home = robot_params.home_foot_target(xp)
     rotated = xp.einsum("kij,j->ki", frames.leg_root_rotations(xp), home)
     return frames.leg_root_positions(robot_params, xp) + rotated
 

@@ -125,7 +125,7 @@ class TickInfo(NamedTuple):
 
 def init_walking(ctrl: WalkingController, xp: Any = np) -> WalkingState:
     """Controller state for a robot standing in the home pose."""
-    q_home = xp.broadcast_to(xp.asarray(ctrl.robot.home_dynamic_angles()), (C.NUM_LEGS, 3))
+    q_home = xp.broadcast_to(ctrl.robot.home_dynamic_angles(xp), (C.NUM_LEGS, 3))
     return WalkingState(
         gait=gait.initial_state(ctrl.gait, xp),
         joint=joint_control.init_joint_control((), xp),

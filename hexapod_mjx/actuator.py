@@ -65,3 +65,16 @@ def motor_torque(current: Any, motor_velocity: Any, act: ActuatorParams, xp: Any
 def current_for_torque(torque: Any, act: ActuatorParams) -> Any:
     """The current I = tau / (eta k_t n) that produces a joint-side torque (eq. 7.7)."""
     return torque / (act.gear_efficiency * act.torque_constant * act.gear_ratio)
+
+
+def electrical_power(current: Any, motor_velocity: Any, act: ActuatorParams) -> Any:
+    """Electrical power drawn by each motor, I (R I + k_e n phi') (W): the copper loss I^2 R
+    plus the power converted to mechanical (negative while the motor brakes and regenerates).
+
+    Args:
+      current: the current that flows (A), e.g. `MotorOutput.current`.
+      motor_velocity: phi' (rad/s, joint side); the shaft turns n times faster.
+      act: actuator parameters.
+    """
+    back_emf = act.torque_constant * act.gear_ratio * motor_velocity
+    return current * (act.terminal_resistance * current + back_emf)

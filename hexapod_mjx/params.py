@@ -72,20 +72,40 @@ def _check_value(owner: str, name: str, value: Any, meta: dict) -> None:
             raise ValueError(f"{where} = {value!r} {meta['unit']}; allowed range: {_range_text(meta)}")
 
 
+def _traced(value: Any) -> bool:
+    """True for a JAX tracer (a value under jit/vmap/grad) that has no concrete value."""
+    if not hasattr(value, "aval"):
+        return False
+    try:
+        float(value)
+    except TypeError:
+        return True
+    return False
+
+
+def _concrete(value: Any) -> Any:
+    """A concrete JAX scalar as a float (a tuple element-wise); other values unchanged."""
+    if isinstance(value, tuple):
+        return tuple(_concrete(v) for v in value)
+    return float(value) if hasattr(value, "aval") else value
+
+
 class Validated:
-    """Mixin: checks every field against its metadata after construction."""
+    """Mixin: checks every field against its metadata after construction.
+
+    Fields holding JAX tracers (a parameter under ``jax.grad`` or ``vmap``, as gait tuning
+    does) cannot be range-checked and are accepted as they are; they are checked when a concrete
+    parameter set is built from them."""
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             if not f.metadata:
                 continue
             value = getattr(self, f.name)
-            if hasattr(value, "aval"):  # a JAX array: checked when concrete; a tracer (grad) passes
-                try:
-                    value = float(value)
-                except TypeError:
-                    continue
-            _check_value(type(self).__name__, f.name, value, dict(f.metadata))
+            elements = value if isinstance(value, tuple) else (value,)
+            if any(_traced(v) for v in elements):
+                continue
+            _check_value(type(self).__name__, f.name, _concrete(value), dict(f.metadata))
         self._check_relations()
 
     def _check_relations(self) -> None:
@@ -582,16 +602,21 @@ class HexapodParams(Validated):
         hip = leg.a31 + leg.foot_radius - leg.a2 * math.sin(theta2)
         return hip + self.body.height_above_hips
 
-    def home_foot_target(self) -> np.ndarray:
-        """Foot-centre target of the home pose in the leg root frame (x radial, z up) [m]."""
-        return np.array([self.pose.foot_reach, 0.0, self.leg.foot_radius - self.pose.standing_height])
+    def home_foot_target(self, xp: Any = np) -> Any:
+        """Foot-centre target of the home pose in the leg root frame (x radial, z up) [m].
 
-    def home_dynamic_angles(self) -> np.ndarray:
+        With ``xp = jax.numpy`` the pose may be traced (gait tuning varies it)."""
+        reach = xp.asarray(self.pose.foot_reach) * 1.0
+        return xp.stack([reach, 0.0 * reach, self.leg.foot_radius - self.pose.standing_height + 0.0 * reach])
+
+    def home_dynamic_angles(self, xp: Any = np) -> Any:
         """Home pose [theta1, theta2, vartheta3] from inverse kinematics (A.14-A.21)."""
-        res = kinematics.inverse_kinematics(self.home_foot_target(), self.leg.geometry)
-        return np.asarray(res.q)
+        res = kinematics.inverse_kinematics(self.home_foot_target(xp), self.leg.geometry, xp=xp)
+        return xp.asarray(res.q)
 
     def _check_relations(self) -> None:
+        if _traced(self.pose.standing_height) or _traced(self.pose.foot_reach):
+            return  # a traced pose (tuning) is bounded by its transform, checked when concrete
         res = kinematics.inverse_kinematics(self.home_foot_target(), self.leg.geometry)
         q_kin = kinematics.kinematic_angles(np.asarray(res.q))
         within = np.all((q_kin >= self.joint_lower) & (q_kin <= self.joint_upper))
