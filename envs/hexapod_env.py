@@ -38,9 +38,8 @@ from hexapod_mjx import kinematics
 from hexapod_mjx.controllers import gait, joint_control, walking
 from hexapod_mjx.envs import randomize, task
 from hexapod_mjx.params import TerrainParams
-from hexapod_mjx.sim import HexapodSim, roll_pitch_from_quat
+from hexapod_mjx.sim import HexapodSim, roll_pitch_from_quat, yaw_from_quat
 
-CONTACT_DISTANCE = 1e-3  # m: a foot closer than this to the ground is in contact (privileged)
 FLAG_METRICS = ("action_nonfinite", "action_clipped")
 
 
@@ -82,8 +81,7 @@ class HexapodEnv(Env):
         robot = ctrl.robot
         self.dt = robot.sim.ctrl_dt
         self.standing_height = robot.pose.standing_height
-        m = self.sim.mj_model
-        self.foot_geoms = np.array([m.geom(g).id for g in C.FOOT_GEOMS])
+        self.foot_geoms = self.sim.foot_geoms
         self.home_joint = np.asarray(self.sim.home_qpos[self.sim.link_qpos])
         self.home_motor = np.asarray(self.sim.home_qpos[self.sim.rotor_qpos])
         leg = robot.leg
@@ -274,17 +272,13 @@ class HexapodEnv(Env):
     def _observe(self, sim_state, info, action) -> tuple[dict[str, jax.Array], dict[str, jax.Array]]:
         data, r = sim_state.data, sim_state.readings
         quat = data.qpos[3:7]
-        w, x, y, z = quat[0], quat[1], quat[2], quat[3]
-        yaw = jnp.arctan2(2 * (w * z + x * y), 1 - 2 * (y**2 + z**2))
+        yaw = yaw_from_quat(quat)
         rot = data.xmat[self.sim.torso_id]
         angular_world = rot @ data.qvel[3:6]  # free-joint angular velocity is in the body frame
         velocity_body = task.rotate_to_body(data.qvel[:2], yaw)
         feet = data.geom_xpos[self.foot_geoms]
         foot_velocity = (feet[:, :2] - info["prev_feet"][:, :2]) / self.dt
-        contact = data._impl.contact if hasattr(data, "_impl") else data.contact  # MJX 3.17 moved it
-        near = (contact.dist < CONTACT_DISTANCE)[:, None]
-        touches = (contact.geom[:, :, None] == self.foot_geoms[None, None, :]).any(axis=1) & near
-        foot_contact = jnp.any(touches, axis=0).astype(self.dtype)
+        foot_contact = self.sim.foot_contact(data).astype(self.dtype)
         height = data.qpos[2]
         roll_pitch = roll_pitch_from_quat(quat)
         obs = task.observations(

@@ -123,11 +123,12 @@ class TaskParams(Validated):
         return 36 if self.task == "residual" else 18
 
 
-def rotate_to_body(vector_world: jax.Array, yaw: jax.Array) -> jax.Array:
-    """A world-frame horizontal vector (..., 2) in the heading frame of a robot with this yaw."""
-    c, s = jnp.cos(yaw), jnp.sin(yaw)
+def rotate_to_body(vector_world: jax.Array, yaw: jax.Array, xp: Any = jnp) -> jax.Array:
+    """A world-frame horizontal vector (..., 2) in the heading frame of a robot with this yaw
+    (the one heading rotation of the toolkit: the env's observations, the evaluation metrics)."""
+    c, s = xp.cos(yaw), xp.sin(yaw)
     x, y = vector_world[..., 0], vector_world[..., 1]
-    return jnp.stack([c * x + s * y, -s * x + c * y], axis=-1)
+    return xp.stack([c * x + s * y, -s * x + c * y], axis=-1)
 
 
 def observations(
@@ -240,11 +241,14 @@ def scaled_reward(
     return sum(scaled.values()), scaled
 
 
-def fallen(height: jax.Array, roll_pitch: jax.Array, standing_height: float, task: TaskParams) -> jax.Array:
+def fallen(
+    height: jax.Array, roll_pitch: jax.Array, standing_height: float, task: TaskParams, xp: Any = jnp
+) -> jax.Array:
     """Termination: torso below `fall_height_fraction` of the standing height or tilted past
-    `fall_tilt` in roll or pitch (the criterion of `hexapod_mjx.eval.walk` too)."""
+    `fall_tilt` in roll or pitch; height (...), roll_pitch (..., 2) -> (...). The one fall
+    criterion of the toolkit: the environments and the evaluation (`hexapod_mjx.eval`) use it."""
     low = height < task.fall_height_fraction * standing_height
-    return low | jnp.any(jnp.abs(roll_pitch) > task.fall_tilt)
+    return low | xp.any(xp.abs(roll_pitch) > task.fall_tilt, axis=-1)
 
 
 def sample_command(rng: jax.Array, task: TaskParams, dtype: Any = jnp.float32) -> jax.Array:

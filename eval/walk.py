@@ -2,7 +2,10 @@
 
 `walk_rollout` runs a batch of robots from randomized initial conditions under
 `controllers.walking` for a command schedule, in one jitted `lax.scan`, and returns the
-metrics the thesis reports (speed, roll and pitch, falls) with the time series for plots.
+metrics the thesis reports (speed, roll and pitch, falls) with the time series for plots and for
+the evaluation battery's metrics (`hexapod_mjx.eval.metrics`, `hexapod_mjx.eval.battery`):
+foot positions and contacts, motor currents, velocities and torques, spring deflections.
+Optional per-robot physics (`PhysicsVariation`) and per-tick pushes on the torso.
 """
 
 from __future__ import annotations
@@ -16,10 +19,9 @@ import numpy as np
 
 from hexapod_mjx.controllers import gait, walking
 from hexapod_mjx.envs.randomize import random_pose
-from hexapod_mjx.sim import HexapodSim, roll_pitch_from_quat
-
-FALL_HEIGHT_FRACTION = 0.6  # torso below 60 % of the standing height: fallen
-FALL_TILT = 0.5  # rad roll or pitch: fallen
+from hexapod_mjx.envs.task import TaskParams, fallen
+from hexapod_mjx.eval import metrics as M
+from hexapod_mjx.sim import HexapodSim, PhysicsVariation, roll_pitch_from_quat, yaw_from_quat
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,12 +36,23 @@ class Segment:
 
 
 class WalkSeries(NamedTuple):
-    """Per-tick time series, (ticks, batch, ...)."""
+    """Per-tick time series, (ticks, batch, ...), each recorded at the end of the tick."""
 
     base: Any  # torso position and quaternion (7,)
     joint_error: Any  # q_ref - q, dynamic angles (18,)
     height_estimate: Any  # ()
     saturated: Any  # (18,) a current limit bound the joint's command (bool)
+    base_velocity: Any  # (6,) free-joint velocity: world linear (3), body-frame angular (3)
+    joints: Any  # (nq - 7,) the rest of qpos (link and rotor angles): enough to render the robot
+    com: Any  # (3,) centre of mass of the whole robot, world frame
+    feet: Any  # (6, 3) foot centres, world frame
+    foot_contact: Any  # (6,) true foot-ground contact (bool, `HexapodSim.foot_contact`)
+    stance_weight: Any  # (6,) the gait's stance weight (1 stance, 0 swing)
+    motor_current: Any  # (18,) current that flowed (A)
+    motor_velocity: Any  # (18,) phi', joint side (rad/s)
+    motor_torque: Any  # (18,) joint-side motor torque (N m)
+    spring_deflection: Any  # (18,) q_sea - phi (rad)
+    diverged: Any  # () the physics went non-finite (state frozen since, `SimState.diverged`)
 
 
 def command_schedule(
@@ -65,10 +78,18 @@ def walk_rollouts(
     batch: int,
     seed: int = 0,
     sim: HexapodSim | None = None,
+    variation: PhysicsVariation | None = None,
+    force: Any = None,
 ) -> tuple[list[dict], WalkSeries]:
     """Runs `batch` robots per command schedule, all schedules in one batch of
     ``batch * len(schedules)``; returns the metrics of each schedule and the whole series
-    (robots of schedule i at ``i * batch : (i + 1) * batch``). See `walk_metrics` for the keys."""
+    (robots of schedule i at ``i * batch : (i + 1) * batch``). See `walk_metrics` for the keys.
+
+    Args:
+      variation: the robots' `PhysicsVariation` with leading axis ``batch * len(schedules)``
+        (payload, parameter shifts), or None for the nominal model.
+      force: (ticks, batch * len(schedules), 3) horizontal pushes on the torso, N, or None.
+    """
     if not schedules:
         raise ValueError("schedules: allowed: a non-empty list of segment lists")
     sim = sim or HexapodSim(ctrl.robot)
@@ -79,12 +100,15 @@ def walk_rollouts(
         *per,
     )
     total = batch * len(schedules)
+    if force is not None and np.shape(force) != (ticks, total, 3):
+        raise ValueError(
+            f"force shape {np.shape(force)}; expected (ticks, robots, 3) = ({ticks}, {total}, 3)"
+        )
     rng = jax.random.PRNGKey(seed)
-    keys = jax.random.split(jax.random.fold_in(rng, 1), total)
-    qpos = jax.vmap(lambda k: random_pose(k, sim))(keys)  # random heading, joints +-0.02 rad
-    state = sim.reset(rng, total, qpos=qpos)
+    state = sim.reset(rng, total, variation=variation, qpos=initial_poses(sim, total, seed))
     cstate = jax.vmap(lambda _: walking.init_walking(ctrl, jnp))(jnp.arange(total))
-    series = closed_loop_scan(sim, ctrl, state, cstate, commands)
+    force = None if force is None else jnp.asarray(force, sim.dtype)
+    series = closed_loop_scan(sim, ctrl, state, cstate, commands, force)
     series = jax.tree_util.tree_map(np.asarray, series)
     metrics = [
         walk_metrics(
@@ -93,6 +117,13 @@ def walk_rollouts(
         for i, segments in enumerate(schedules)
     ]
     return metrics, series
+
+
+def initial_poses(sim: HexapodSim, robots: int, seed: int) -> jax.Array:
+    """The start poses (robots, nq) of `walk_rollouts`: random heading, joints +-0.02 rad
+    (`envs.randomize.random_pose`), one key per robot from `seed`."""
+    keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), 1), robots)
+    return jax.vmap(lambda k: random_pose(k, sim))(keys)
 
 
 def walk_rollout(
@@ -108,35 +139,56 @@ def walk_rollout(
     return metrics[0], series
 
 
-def closed_loop_scan(sim: HexapodSim, ctrl: walking.WalkingController, state, cstate, commands) -> WalkSeries:
+def closed_loop_scan(
+    sim: HexapodSim, ctrl: walking.WalkingController, state, cstate, commands, force: Any = None
+) -> WalkSeries:
     """The controller in the loop with the simulator, one jitted `lax.scan` over the ticks.
 
     Args:
       sim: the simulator. ctrl: the controller (closed over; its fields may be JAX tracers).
       state: `SimState` (batch). cstate: batched `WalkingState`. commands: `GaitCommand` with
         leading axes (ticks, batch).
+      force: optional (ticks, batch, 3) external force on the torso (N, world frame, through
+        ``xfrc_applied`` at its centre of mass) held during each tick: pushes.
     """
     tick = jax.vmap(lambda s, m, c: walking.walking_step(s, m, c, ctrl, jnp))
+    contact = jax.vmap(sim.foot_contact)
 
     @jax.jit
-    def run(state, cstate, commands):
-        def body(carry, command):
+    def run(state, cstate, commands, force):
+        def body(carry, inputs):
             state, cstate = carry
+            command, push = inputs
             r = state.readings
             meas = walking.Measurements(r.joint_angle, r.motor_angle, r.gyro, r.roll_pitch)
             cstate, current, info = tick(cstate, meas, command)
+            if push is not None:
+                xfrc = state.data.xfrc_applied.at[:, sim.torso_id, :3].set(push)
+                state = state.replace(data=state.data.replace(xfrc_applied=xfrc))
             state = sim.step(state, current)
+            data = state.data
             out = WalkSeries(
-                base=state.data.qpos[:, :7],
+                base=data.qpos[:, :7],
                 joint_error=(info.q_ref - info.q).reshape(-1, 18),
                 height_estimate=info.height,
                 saturated=state.readings.current_saturated | state.diverged[:, None],
+                base_velocity=data.qvel[:, :6],
+                joints=data.qpos[:, 7:],
+                com=data.subtree_com[:, sim.torso_id],
+                feet=data.geom_xpos[:, sim.foot_geoms],
+                foot_contact=contact(data),
+                stance_weight=info.stance_weight,
+                motor_current=state.readings.motor_current,
+                motor_velocity=data.qvel[:, sim.rotor_dof],
+                motor_torque=data.actuator_force[:, sim.actuator_ids],
+                spring_deflection=sim.spring_deflection(state),
+                diverged=state.diverged,
             )
             return (state, cstate), out
 
-        return jax.lax.scan(body, (state, cstate), commands)[1]
+        return jax.lax.scan(body, (state, cstate), (commands, force))[1]
 
-    return run(state, cstate, commands)
+    return run(state, cstate, commands, force)
 
 
 def walk_metrics(ctrl: walking.WalkingController, segments: list[Segment], series: WalkSeries) -> dict:
@@ -144,32 +196,24 @@ def walk_metrics(ctrl: walking.WalkingController, segments: list[Segment], serie
 
     ``speed_mps`` is the straight-line distance over the time after the first cycle;
     ``velocity_body_mps`` the mean (vx, vy) in the robot's own, yawing frame (the commanded
-    direction), both over the robots that did not fall.
+    direction), both over the robots that did not fall; roll and pitch RMS pool the time series
+    of those robots. A robot has fallen when `hexapod_mjx.envs.task.fallen` (the environments'
+    termination) held at any tick.
     """
     dt = ctrl.robot.sim.ctrl_dt
     skip = int(round(ctrl.gait.cycle_time / dt))
     base = series.base
-    roll_pitch = np.asarray(roll_pitch_from_quat(jnp.asarray(base[..., 3:7])))
-    fallen = (base[..., 2] < FALL_HEIGHT_FRACTION * ctrl.robot.pose.standing_height) | (
-        np.abs(roll_pitch).max(axis=-1) > FALL_TILT
-    )
-    falls = fallen.any(axis=0)
+    roll_pitch = np.asarray(roll_pitch_from_quat(base[..., 3:7], xp=np))
+    standing = ctrl.robot.pose.standing_height
+    falls = fallen(base[..., 2], roll_pitch, standing, TaskParams(), xp=np).any(axis=0)
     ok = ~falls
-    w, x, y, z = (base[..., i] for i in range(3, 7))
-    yaw = np.unwrap(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y**2 + z**2)), axis=0)
-    duration = (base.shape[0] - skip) * dt
-    travel = base[-1, :, :2] - base[skip, :, :2]
-    speed = np.linalg.norm(travel, axis=-1) / duration
+    yaw = np.unwrap(yaw_from_quat(base[..., 3:7], xp=np), axis=0)
+    duration = (base.shape[0] - skip - 1) * dt
+    speed = M.average_speed(base[skip:, :, :2], dt)
     yaw_rate = (yaw[-1] - yaw[skip]) / duration
     # Mean velocity in the (yawing) body frame: the walking direction the command asked for.
-    v_world = np.diff(base[skip:, :, :2], axis=0) / dt
-    c, s = np.cos(yaw[skip + 1 :]), np.sin(yaw[skip + 1 :])
-    v_body = np.stack(
-        [c * v_world[..., 0] + s * v_world[..., 1], -s * v_world[..., 0] + c * v_world[..., 1]], -1
-    )
-    v_body = v_body.mean(axis=0)  # (batch, 2)
-    rp = roll_pitch[skip:]
-    sel = rp[:, ok] if ok.any() else rp
+    v_body = M.body_velocity(base[skip:, :, :2], yaw[skip:], dt).mean(axis=0)  # (batch, 2)
+    tilt = M.tilt_statistics(roll_pitch[skip:, ok] if ok.any() else roll_pitch[skip:])
     return {
         "batch": int(base.shape[1]),
         "seconds": float(base.shape[0] * dt),
@@ -179,10 +223,10 @@ def walk_metrics(ctrl: walking.WalkingController, segments: list[Segment], serie
         "speed_min_mps": float(speed[ok].min()) if ok.any() else 0.0,
         "yaw_rate_radps": float(yaw_rate[ok].mean()) if ok.any() else 0.0,
         "velocity_body_mps": [float(v) for v in v_body[ok].mean(axis=0)] if ok.any() else [0.0, 0.0],
-        "roll_max_abs": float(np.abs(sel[..., 0]).max()),
-        "pitch_max_abs": float(np.abs(sel[..., 1]).max()),
-        "roll_rms": float(np.sqrt(np.mean(sel[..., 0] ** 2))),
-        "pitch_rms": float(np.sqrt(np.mean(sel[..., 1] ** 2))),
+        "roll_max_abs": float(tilt["roll_max_abs"].max()),
+        "pitch_max_abs": float(tilt["pitch_max_abs"].max()),
+        "roll_rms": float(np.sqrt(np.mean(tilt["roll_rms"] ** 2))),
+        "pitch_rms": float(np.sqrt(np.mean(tilt["pitch_rms"] ** 2))),
         "height_mean": float(base[skip:, ok, 2].mean()) if ok.any() else 0.0,
         "joint_error_mae": float(np.abs(series.joint_error[skip:, ok]).mean()) if ok.any() else float("nan"),
         "saturated_fraction": float(series.saturated[skip:].any(axis=-1).mean()),

@@ -13,6 +13,7 @@ An environment whose physics turns non-finite keeps its last finite state and is
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -25,6 +26,8 @@ from hexapod_mjx import actuator
 from hexapod_mjx import constants as C
 from hexapod_mjx.model import build_model
 from hexapod_mjx.params import HexapodParams
+
+CONTACT_DISTANCE = 1e-3  # m: a foot closer than this to the ground is in contact (`foot_contact`)
 
 
 @struct.dataclass
@@ -87,12 +90,18 @@ def quantize(angle: jax.Array, counts_per_rev: float) -> jax.Array:
     return rounded + (angle - jax.lax.stop_gradient(angle))
 
 
-def roll_pitch_from_quat(quat: jax.Array) -> jax.Array:
+def roll_pitch_from_quat(quat: jax.Array, xp: Any = jnp) -> jax.Array:
     """Roll and pitch (Z-Y-X Euler) of a body from its (w, x, y, z) quaternion, shape (..., 2)."""
     w, x, y, z = (quat[..., i] for i in range(4))
-    roll = jnp.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = jnp.arcsin(jnp.clip(2 * (w * y - z * x), -1.0, 1.0))
-    return jnp.stack([roll, pitch], axis=-1)
+    roll = xp.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = xp.arcsin(xp.clip(2 * (w * y - z * x), -1.0, 1.0))
+    return xp.stack([roll, pitch], axis=-1)
+
+
+def yaw_from_quat(quat: jax.Array, xp: Any = jnp) -> jax.Array:
+    """Heading (Z-Y-X Euler yaw) of a body from its (w, x, y, z) quaternion, shape (...)."""
+    w, x, y, z = (quat[..., i] for i in range(4))
+    return xp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
 def _cast_floats(tree, dtype):
@@ -135,6 +144,7 @@ class HexapodSim:
         self.gyro_adr = int(m.sensor_adr[m.sensor(C.GYRO_SENSOR).id])
         self.accel_adr = int(m.sensor_adr[m.sensor(C.ACCELEROMETER_SENSOR).id])
         self.torso_id = m.body(C.TORSO).id
+        self.foot_geoms = np.array([m.geom(g).id for g in C.FOOT_GEOMS])
         self.home_qpos = np.array(m.key(C.HOME_KEY).qpos)
         self.history_len = int(np.floor(self.params.actuator.max_delay / self.params.sim.sim_dt)) + 2
         self.n_substeps = self.params.sim.n_substeps
@@ -299,6 +309,15 @@ class HexapodSim:
         q_sea = q.at[..., 2].add(q[..., 1])  # vartheta3 = theta2 + theta3 (eq. 4.3)
         phi = state.data.qpos[..., self.rotor_qpos].reshape(*lead, C.NUM_LEGS, 3)
         return (q_sea - phi).reshape(*lead, C.NUM_JOINTS)
+
+    def foot_contact(self, data: mjx.Data) -> jax.Array:
+        """True foot contacts (6,) of one robot's data: a foot closer than `CONTACT_DISTANCE` to
+        the ground (the simulator's truth; the controller estimates contact from spring
+        deflection instead, thesis 6.2.3)."""
+        contact = data._impl.contact if hasattr(data, "_impl") else data.contact  # MJX 3.17 moved it
+        near = (contact.dist < CONTACT_DISTANCE)[:, None]
+        touches = (contact.geom[:, :, None] == self.foot_geoms[None, None, :]).any(axis=1) & near
+        return jnp.any(touches, axis=0)
 
     def mj_data(self, state: SimState, index: int = 0) -> mujoco.MjData:
         """One environment's state as a C MuJoCo MjData (for inspection and comparison)."""

@@ -1,0 +1,150 @@
+"""The evaluation metrics against hand-computed cases (pure NumPy, no simulator)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hexapod_mjx.envs.task import TaskParams, fallen, rotate_to_body
+from hexapod_mjx.eval import metrics as M
+from hexapod_mjx.params import ActuatorParams
+
+DT = 0.004
+ACT = ActuatorParams(terminal_resistance=1.0)
+
+
+def test_cost_of_transport_of_a_known_speed_and_power():
+    # 10 kg at 0.5 m/s drawing 49.05 W: P / (m g v) = 49.05 / (10 * 9.81 * 0.5) = 1.
+    assert M.cost_of_transport(np.array([49.05]), 10.0, np.array([0.5]))[0] == pytest.approx(1.0)
+    # twice the power at the same speed: twice the cost; standing still: undefined
+    cot = M.cost_of_transport(np.array([98.1, 5.0]), 10.0, np.array([0.5, 0.0]))
+    assert cot[0] == pytest.approx(2.0) and np.isnan(cot[1])
+
+
+def test_speed_of_a_robot_moving_at_a_known_velocity_and_its_cost():
+    t = np.arange(501) * DT  # 2 s
+    xy = np.stack([0.2 * t, 0.0 * t], -1)[:, None, :]  # (ticks, 1 robot, 2): 0.2 m/s along x
+    speed = M.average_speed(xy, DT)
+    assert speed[0] == pytest.approx(0.2)
+    # 18 motors, each holding 1 A against 1 ohm while stalled: 18 W of copper loss only
+    current = np.ones((501, 1, 18))
+    power = M.electrical_power(current, np.zeros_like(current), ACT).mean(axis=0)
+    assert power[0] == pytest.approx(18.0)
+    # 9.81 kg: CoT = 18 / (9.81 * 9.81 * 0.2)
+    assert M.cost_of_transport(power, 9.81, speed)[0] == pytest.approx(18.0 / (9.81 * 9.81 * 0.2))
+
+
+def test_electrical_power_counts_copper_loss_and_back_emf_without_regeneration():
+    k_n = ACT.torque_constant * ACT.gear_ratio  # V s/rad at the joint side
+    # 2 A at 1 rad/s joint side: R I^2 = 4 W plus k_t n phi' I
+    assert M.electrical_power(np.array([2.0]), np.array([1.0]), ACT) == pytest.approx(4.0 + 2.0 * k_n)
+    # braking at 0.5 rad/s: 4 - 2 k_n 0.5 still drawn; at 2 rad/s the motor returns power: 0
+    assert 4.0 - k_n > 0 and 4.0 - 4.0 * k_n < 0
+    assert M.electrical_power(np.array([2.0]), np.array([-0.5]), ACT) == pytest.approx(4.0 - k_n)
+    assert M.electrical_power(np.array([2.0]), np.array([-2.0]), ACT) == pytest.approx(0.0)
+    both = M.electrical_power(np.array([2.0, 2.0]), np.array([1.0, -2.0]), ACT)
+    assert both == pytest.approx(4.0 + 2.0 * k_n)
+
+
+def test_mechanical_power_counts_negative_work_too():
+    assert M.mechanical_power(np.array([2.0, -3.0]), np.array([1.0, 1.0])) == pytest.approx(5.0)
+
+
+def test_known_tilt_gives_known_rms_and_maximum():
+    t = np.arange(1000) * DT  # 4 s: two whole periods of a 0.5 Hz sine
+    roll = 0.04 * np.sin(2 * np.pi * 0.5 * t)
+    pitch = np.full_like(t, -0.03)
+    stats = M.tilt_statistics(np.stack([roll, pitch], -1)[:, None, :])
+    assert stats["roll_rms"][0] == pytest.approx(0.04 / np.sqrt(2), rel=1e-6)
+    assert stats["roll_max_abs"][0] == pytest.approx(0.04, rel=1e-4)
+    assert stats["pitch_rms"][0] == pytest.approx(0.03) and stats["pitch_max_abs"][0] == pytest.approx(0.03)
+
+
+def test_froude_number_and_body_lengths():
+    assert M.froude_number(np.array(0.99), 0.25) == pytest.approx(0.99**2 / (9.81 * 0.25))
+    assert M.froude_number(np.array(1.0), 0.5, g=10.0) == pytest.approx(0.2)
+    assert M.body_lengths_per_second(np.array(0.55), 0.55) == pytest.approx(1.0)
+
+
+def test_velocity_in_the_heading_frame_and_its_tracking_error():
+    t = np.arange(251) * DT
+    # walking along world +y while facing +y (yaw pi/2): forward in the body frame
+    xy = np.stack([0 * t, 0.1 * t], -1)[:, None, :]
+    v = M.body_velocity(xy, np.full((251, 1), np.pi / 2), DT)
+    assert np.allclose(v[..., 0], 0.1) and np.allclose(v[..., 1], 0.0, atol=1e-12)
+    # the one heading rotation: the env's rotate_to_body in NumPy gives the same
+    assert np.allclose(rotate_to_body(np.array([0.0, 0.1]), np.pi / 2, xp=np), [0.1, 0.0])
+    # 0.1 m/s measured against 0.12 commanded: RMS error 0.02; vector error 3-4-5
+    assert M.tracking_rms(v[..., 0], 0.12)[0] == pytest.approx(0.02)
+    assert M.tracking_rms(np.full((10, 1, 2), [0.3, 0.4]), np.zeros(2))[0] == pytest.approx(0.5)
+
+
+def test_moving_average_and_its_window_check():
+    assert np.allclose(M.moving_average(np.array([1.0, 2.0, 3.0, 4.0]), 2), [1.5, 2.5, 3.5])
+    with pytest.raises(ValueError, match="window = 5"):
+        M.moving_average(np.zeros(4), 5)
+
+
+def _hexagon(radius: float) -> np.ndarray:
+    angles = np.arange(6) * np.pi / 3
+    return radius * np.stack([np.cos(angles), np.sin(angles)], -1)
+
+
+def test_static_stability_margin_of_known_support_polygons():
+    square = np.array([[0.1, 0.1], [-0.1, 0.1], [-0.1, -0.1], [0.1, -0.1]])
+    on = np.ones(4, bool)
+    assert M.static_stability_margin(np.zeros(2), square, on) == pytest.approx(0.1)
+    assert M.static_stability_margin(np.array([0.05, 0.0]), square, on) == pytest.approx(0.05)
+    assert M.static_stability_margin(np.array([0.15, 0.0]), square, on) == pytest.approx(-0.05)
+    # foot order does not matter
+    assert M.static_stability_margin(np.array([0.05, 0.0]), square[[2, 0, 3, 1]], on) == pytest.approx(0.05)
+    feet = _hexagon(0.3)
+    # all six feet: the inradius R cos 30 deg; a tripod (alternate feet): an equilateral triangle
+    # with circumradius R, inradius R / 2; a foot in the air does not support
+    all_six = M.static_stability_margin(np.zeros(2), feet, np.ones(6, bool))
+    assert all_six == pytest.approx(0.3 * np.sqrt(3) / 2)
+    tripod = np.array([1, 0, 1, 0, 1, 0], bool)
+    assert M.static_stability_margin(np.zeros(2), feet, tripod) == pytest.approx(0.15)
+    # two feet: a segment, minus the distance to its line; one foot: undefined
+    two = np.array([1, 0, 0, 1, 0, 0], bool)  # feet 0 and 3 through the origin along x
+    assert M.static_stability_margin(np.array([0.0, 0.02]), feet, two) == pytest.approx(-0.02)
+    assert np.isnan(M.static_stability_margin(np.zeros(2), feet, np.eye(6, dtype=bool)[0]))
+    # batched over leading axes
+    many = np.broadcast_to(feet, (3, 6, 2))
+    batch = M.static_stability_margin(np.zeros((3, 2)), many, np.stack([tripod] * 3))
+    assert batch.shape == (3,) and np.allclose(batch, 0.15)
+
+
+def test_foot_slip_counts_only_feet_on_the_ground():
+    ticks = 11
+    feet = np.zeros((ticks, 1, 2, 2))
+    feet[:, 0, 0, 0] = 0.01 * np.arange(ticks)  # foot 0 slides 1 cm per tick: 2.5 m/s
+    feet[:, 0, 1, 1] = 0.1 * np.arange(ticks)  # foot 1 swings fast, in the air
+    contact = np.zeros((ticks, 1, 2), bool)
+    contact[:, 0, 0] = True
+    assert M.foot_slip_speed(feet, contact, DT)[0] == pytest.approx(2.5)
+    assert np.isnan(M.foot_slip_speed(feet, np.zeros_like(contact), DT)[0])
+
+
+def test_swing_tracking_error_averages_the_swing_legs_per_joint():
+    ticks, legs = 4, 6
+    error = np.zeros((ticks, 1, legs, 3))
+    error[..., 0, :] = [0.01, -0.02, 0.03]  # leg 0, always in swing
+    error[..., 1, :] = 1.0  # leg 1 in stance: ignored
+    weight = np.ones((ticks, 1, legs))
+    weight[..., 0] = 0.2
+    out = M.swing_tracking_error(error.reshape(ticks, 1, 18), weight)
+    assert np.allclose(out[0], [0.01, 0.02, 0.03])
+
+
+def test_summary_peak_fraction_and_the_one_fall_criterion():
+    s = M.summarize(np.array([1.0, 2.0, 3.0, np.nan]))
+    assert s["mean"] == pytest.approx(2.0) and s["std"] == pytest.approx(np.sqrt(2 / 3)) and s["n"] == 3
+    assert M.summarize(np.array([np.nan]))["n"] == 0
+    current = np.zeros((5, 2, 18))
+    current[2, 1, 7] = -4.0
+    assert np.allclose(M.peak_fraction(current, 5.0), [0.0, 0.8])
+    task = TaskParams()  # 0.6 of the standing height, 0.5 rad
+    height = np.array([0.29, 0.29, 0.1])
+    tilt = np.array([[0.0, 0.1], [0.0, -0.6], [0.0, 0.0]])
+    assert fallen(height, tilt, 0.295, task, xp=np).tolist() == [False, True, True]
