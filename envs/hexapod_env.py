@@ -35,7 +35,7 @@ from brax.envs.base import Env, State
 
 from hexapod_mjx import constants as C
 from hexapod_mjx import kinematics
-from hexapod_mjx.controllers import gait, joint_control, walking
+from hexapod_mjx.controllers import gait, joint_control, residual, walking
 from hexapod_mjx.envs import randomize, task
 from hexapod_mjx.params import TerrainParams
 from hexapod_mjx.sim import HexapodSim, roll_pitch_from_quat, yaw_from_quat
@@ -255,11 +255,10 @@ class HexapodEnv(Env):
             gait_cmd = gait.gait_command(self.ctrl.gait, command[0], command[1], command[2], xp=jnp)
             gait_state = gait.gait_step(controller.gait, gait_cmd, self.ctrl.gait, robot, self.dt, jnp)
             return controller._replace(joint=joint_state, gait=gait_state), current
-        residual = walking.Residual(
-            foot_offset=self.task.foot_offset_scale * action[:18].reshape(C.NUM_LEGS, 3),
-            current=self.task.current_scale * action[18:],
+        correction = residual.residual_from_action(
+            action, self.task.foot_offset_scale, self.task.current_scale
         )
-        return self._base_tick(controller, r, command, residual)
+        return self._base_tick(controller, r, command, correction)
 
     def _base_tick(self, controller, readings, command, residual):
         meas = walking.Measurements(

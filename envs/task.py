@@ -22,6 +22,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from hexapod_mjx.controllers import residual
 from hexapod_mjx.params import Validated, param
 
 TASKS = ("residual", "plain")
@@ -152,26 +153,24 @@ def observations(
 ) -> dict[str, jax.Array]:
     """The observation dict of one robot (flat float vectors).
 
-    ``state`` (sensed; what the runtime can feed the policy): gyro (3), roll and pitch (2), joint
-    and motor encoder angles relative to the home pose (18 + 18), their rates (18 + 18), gait
-    phase sin/cos (2), command (vx, vy, yaw rate) (3), last action. ``privileged_state``: the
-    state plus body-frame base velocity (3) and angular velocity (3), torso height (1), true foot
-    contacts (6), spring deflections (18), the randomized physical parameters
-    (`randomize.variation_features`) and the push force on the torso (3).
+    ``state`` (sensed, `residual.sensed_observation`; what the runtime feeds the policy): gyro (3),
+    roll and pitch (2), joint and motor encoder angles relative to the home pose (18 + 18), their
+    rates (18 + 18), gait phase sin/cos (2), command (vx, vy, yaw rate) (3), last action.
+    ``privileged_state``: the state plus body-frame base velocity (3) and angular velocity (3),
+    torso height (1), true foot contacts (6), spring deflections (18), the randomized physical
+    parameters (`randomize.variation_features`) and the push force on the torso (3).
     """
-    phase = 2 * jnp.pi * gait_phase
-    state = jnp.concatenate(
-        [
-            gyro,
-            roll_pitch,
-            joint,
-            motor,
-            joint_rate,
-            motor_rate,
-            jnp.stack([jnp.sin(phase), jnp.cos(phase)]),
-            command,
-            last_action,
-        ]
+    state = residual.sensed_observation(
+        gyro=gyro,
+        roll_pitch=roll_pitch,
+        joint=joint,
+        motor=motor,
+        joint_rate=joint_rate,
+        motor_rate=motor_rate,
+        gait_phase=gait_phase,
+        command=command,
+        last_action=last_action,
+        xp=jnp,
     )
     privileged = jnp.concatenate(
         [

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
@@ -328,6 +329,34 @@ def home_qpos(params: HexapodParams) -> np.ndarray:
     per_leg = np.concatenate([q_dyn, q_kin])
     base = [] if params.sim.fixed_base else [0.0, 0.0, params.pose.standing_height, 1, 0, 0, 0]
     return np.concatenate([base, np.tile(per_leg, C.NUM_LEGS)])
+
+
+class ModelIndices(NamedTuple):
+    """Addresses in a compiled hexapod model, named once for the MJX simulator and the C MuJoCo
+    runtime backend; 18-vectors in `constants` order (leg-major)."""
+
+    link_qpos: np.ndarray  # (18,) qpos of the link hinges (kinematic angles)
+    rotor_qpos: np.ndarray  # (18,) qpos of the motor hinges (phi)
+    rotor_dof: np.ndarray  # (18,) qvel of the motor hinges
+    actuator_ids: np.ndarray  # (18,) motor actuators
+    gyro_adr: int  # sensordata address of the gyro (3)
+    accel_adr: int  # sensordata address of the accelerometer (3)
+    torso_id: int  # the torso body
+    foot_geoms: np.ndarray  # (6,) foot geoms
+
+
+def model_indices(m: mujoco.MjModel) -> ModelIndices:
+    """The `ModelIndices` of a model built by `build_model`."""
+    return ModelIndices(
+        link_qpos=np.array([m.jnt_qposadr[m.joint(n).id] for n in C.LINK_JOINTS]),
+        rotor_qpos=np.array([m.jnt_qposadr[m.joint(n).id] for n in C.ROTOR_JOINTS]),
+        rotor_dof=np.array([m.jnt_dofadr[m.joint(n).id] for n in C.ROTOR_JOINTS]),
+        actuator_ids=np.array([m.actuator(n).id for n in C.MOTOR_ACTUATORS]),
+        gyro_adr=int(m.sensor_adr[m.sensor(C.GYRO_SENSOR).id]),
+        accel_adr=int(m.sensor_adr[m.sensor(C.ACCELEROMETER_SENSOR).id]),
+        torso_id=m.body(C.TORSO).id,
+        foot_geoms=np.array([m.geom(g).id for g in C.FOOT_GEOMS]),
+    )
 
 
 def build_model(params: HexapodParams | None = None) -> mujoco.MjModel:

@@ -22,9 +22,9 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from hexapod_mjx import actuator
+from hexapod_mjx import actuator, sensors
 from hexapod_mjx import constants as C
-from hexapod_mjx.model import build_model
+from hexapod_mjx.model import build_model, model_indices
 from hexapod_mjx.params import HexapodParams
 
 CONTACT_DISTANCE = 1e-3  # m: a foot closer than this to the ground is in contact (`foot_contact`)
@@ -85,17 +85,14 @@ def quantize(angle: jax.Array, counts_per_rev: float) -> jax.Array:
     (encoder -> controller -> motor -> physics) out of gradients through a closed-loop rollout,
     e.g. `jax.grad` of a rollout objective with respect to controller gains.
     """
-    resolution = 2 * np.pi / counts_per_rev
-    rounded = jnp.round(angle / resolution) * resolution
+    rounded = sensors.counts_to_angle(sensors.encoder_counts(angle, counts_per_rev, jnp), counts_per_rev)
     return rounded + (angle - jax.lax.stop_gradient(angle))
 
 
 def roll_pitch_from_quat(quat: jax.Array, xp: Any = jnp) -> jax.Array:
-    """Roll and pitch (Z-Y-X Euler) of a body from its (w, x, y, z) quaternion, shape (..., 2)."""
-    w, x, y, z = (quat[..., i] for i in range(4))
-    roll = xp.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = xp.arcsin(xp.clip(2 * (w * y - z * x), -1.0, 1.0))
-    return xp.stack([roll, pitch], axis=-1)
+    """Roll and pitch (Z-Y-X Euler) of a body from its (w, x, y, z) quaternion, shape (..., 2)
+    (`sensors.roll_pitch_from_quat`, here for the JAX callers)."""
+    return sensors.roll_pitch_from_quat(quat, xp)
 
 
 def yaw_from_quat(quat: jax.Array, xp: Any = jnp) -> jax.Array:
@@ -137,16 +134,20 @@ class HexapodSim:
         self.mj_model = build_model(self.params)
         self.mjx_model = _cast_floats(mjx.put_model(self.mj_model), dtype)
         m = self.mj_model
-        self.link_qpos = np.array([m.jnt_qposadr[m.joint(n).id] for n in C.LINK_JOINTS])
-        self.rotor_qpos = np.array([m.jnt_qposadr[m.joint(n).id] for n in C.ROTOR_JOINTS])
-        self.rotor_dof = np.array([m.jnt_dofadr[m.joint(n).id] for n in C.ROTOR_JOINTS])
-        self.actuator_ids = np.array([m.actuator(n).id for n in C.MOTOR_ACTUATORS])
-        self.gyro_adr = int(m.sensor_adr[m.sensor(C.GYRO_SENSOR).id])
-        self.accel_adr = int(m.sensor_adr[m.sensor(C.ACCELEROMETER_SENSOR).id])
-        self.torso_id = m.body(C.TORSO).id
-        self.foot_geoms = np.array([m.geom(g).id for g in C.FOOT_GEOMS])
+        (
+            self.link_qpos,
+            self.rotor_qpos,
+            self.rotor_dof,
+            self.actuator_ids,
+            self.gyro_adr,
+            self.accel_adr,
+            self.torso_id,
+            self.foot_geoms,
+        ) = model_indices(m)
         self.home_qpos = np.array(m.key(C.HOME_KEY).qpos)
-        self.history_len = int(np.floor(self.params.actuator.max_delay / self.params.sim.sim_dt)) + 2
+        self.history_len = sensors.delay_history_length(
+            self.params.actuator.max_delay, self.params.sim.sim_dt
+        )
         self.n_substeps = self.params.sim.n_substeps
         self._reset_jit = jax.jit(self._reset, static_argnames="batch")
         self.step = jax.jit(self._step)
@@ -227,12 +228,8 @@ class HexapodSim:
     # --- step --------------------------------------------------------------------------------
     def _physics_substep(self, model, act, delay_steps, carry, _):
         data, history = carry
-        # Delay line: the current commanded `delay` seconds ago, linearly interpolated (7.1.1),
-        # written as hat-function weights over the history (no gather: vmap/grad/x64-safe).
-        slots = jnp.arange(history.shape[0], dtype=history.dtype)
-        position = (history.shape[0] - 1) - delay_steps.astype(history.dtype)
-        weights = jnp.maximum(0.0, 1.0 - jnp.abs(slots - position))
-        delayed = weights @ history
+        # Delay line: the current commanded `delay` seconds ago, linearly interpolated (7.1.1).
+        delayed = sensors.delayed_command(history, delay_steps, jnp)
         out = actuator.motor_torque(delayed, data.qvel[self.rotor_dof], act, xp=jnp)
         ctrl = data.ctrl.at[self.actuator_ids].set(out.torque)
         # Cast back: under jax_enable_x64 MJX promotes some float32 arrays to float64.

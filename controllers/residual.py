@@ -1,0 +1,88 @@
+"""The residual policy's interface to the thesis controller: its sensed observation and its action.
+
+One definition for training (`hexapod_mjx.envs.task`, `hexapod_mjx.envs.hexapod_env`) and the NumPy
+runtime (`hexapod_mjx.runtime`), written against an array namespace ``xp`` with no JAX import:
+
+* `sensed_observation`: what the robot itself measures, in the order of `OBSERVATION_LAYOUT`:
+  IMU gyro and roll/pitch, joint and motor encoder angles relative to the home pose and their
+  finite-difference rates, the gait phase as sin/cos, the command and the last action;
+* `residual_from_action`: a residual-task action in [-1, 1] (36,) as a `walking.Residual`, foot
+  offsets (18, times ``foot_offset_scale`` m) then motor currents (18, times ``current_scale`` A).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from hexapod_mjx import constants as C
+from hexapod_mjx.controllers.walking import Residual
+
+# (name, size) of each slice of the sensed observation, in order (the residual task's 36 actions).
+OBSERVATION_LAYOUT: tuple[tuple[str, int], ...] = (
+    ("gyro", 3),
+    ("roll_pitch", 2),
+    ("joint", C.NUM_JOINTS),
+    ("motor", C.NUM_JOINTS),
+    ("joint_rate", C.NUM_JOINTS),
+    ("motor_rate", C.NUM_JOINTS),
+    ("gait_phase_sin_cos", 2),
+    ("command", 3),
+    ("last_action", 2 * C.NUM_JOINTS),
+)
+# (name, size, unit) of each slice of the residual action.
+ACTION_LAYOUT: tuple[tuple[str, int, str], ...] = (
+    ("foot_offset", C.NUM_JOINTS, "m"),
+    ("current", C.NUM_JOINTS, "A"),
+)
+
+
+def observation_size(action_size: int = 2 * C.NUM_JOINTS) -> int:
+    """Length of the sensed observation for a task with `action_size` actions (118 for residual)."""
+    return sum(size for name, size in OBSERVATION_LAYOUT if name != "last_action") + action_size
+
+
+def sensed_observation(
+    *,
+    gyro: Any,
+    roll_pitch: Any,
+    joint: Any,
+    motor: Any,
+    joint_rate: Any,
+    motor_rate: Any,
+    gait_phase: Any,
+    command: Any,
+    last_action: Any,
+    xp: Any = np,
+) -> Any:
+    """The actor's observation of one robot, flat, in the order of `OBSERVATION_LAYOUT`.
+
+    Args:
+      gyro: (3,) rad/s. roll_pitch: (2,) rad. joint, motor: (18,) encoder angles minus the home
+        pose (rad). joint_rate, motor_rate: (18,) rad/s. gait_phase: () global phase in [0, 1)
+        (eq. 5.1). command: (3,) vx, vy (m/s), yaw rate (rad/s). last_action: (n,) the previous action.
+      xp: array namespace.
+    """
+    phase = 2 * np.pi * gait_phase
+    return xp.concatenate(
+        [
+            gyro,
+            roll_pitch,
+            joint,
+            motor,
+            joint_rate,
+            motor_rate,
+            xp.stack([xp.sin(phase), xp.cos(phase)]),
+            command,
+            last_action,
+        ]
+    )
+
+
+def residual_from_action(action: Any, foot_offset_scale: Any, current_scale: Any) -> Residual:
+    """A residual-task action (36,) as foot offsets (6, 3) m (body frame) and currents (18,) A."""
+    return Residual(
+        foot_offset=foot_offset_scale * action[: C.NUM_JOINTS].reshape(C.NUM_LEGS, 3),
+        current=current_scale * action[C.NUM_JOINTS :],
+    )
