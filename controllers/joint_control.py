@@ -22,10 +22,10 @@ from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
-from flax import struct
 
 from hexapod_mjx import actuator
 from hexapod_mjx import constants as C
+from hexapod_mjx.memo import numpy_constant
 from hexapod_mjx.params import ActuatorParams, Validated, param
 
 
@@ -106,9 +106,9 @@ class Biquad(NamedTuple):
     a: Any
 
 
-@struct.dataclass
-class JointControlState:
-    """Direct form II transposed filter state, (..., 18) each."""
+class JointControlState(NamedTuple):
+    """Direct form II transposed filter state, (..., 18) each (a NamedTuple: a JAX pytree without
+    importing JAX, so the NumPy runtime loads this module without it)."""
 
     z1: Any
     z2: Any
@@ -170,11 +170,13 @@ def continuous_frequency_response(
     return xp.asarray(gain, dtype=float)[..., None] * zero / (pole * lowpass)
 
 
+@numpy_constant
 def per_joint(values: Any, xp: Any = np) -> Any:
     """A per-joint 3-tuple [joint 1, joint 2, joint 3] tiled to the leg-major (18,) layout."""
     return xp.tile(xp.asarray(values, dtype=float), C.NUM_LEGS)
 
 
+@numpy_constant
 def controller_biquad(params: JointControlParams, dt: Any, xp: Any = np) -> Biquad:
     """The 18 discrete joint controllers, b and a of shape (18, 3)."""
     fields = (params.gain, params.lead_zero, params.lead_pole, params.lowpass_pole)

@@ -12,9 +12,11 @@ import numpy as np
 
 from hexapod_mjx import constants as C
 from hexapod_mjx import kinematics
+from hexapod_mjx.memo import numpy_constant
 from hexapod_mjx.params import HexapodParams
 
 
+@numpy_constant
 def leg_root_rotations(xp: Any = np) -> Any:
     """R^B_{0,k}: leg frame 0 -> body frame, a rotation about z by the leg angle, (6, 3, 3)."""
     angles = xp.asarray(C.LEG_ANGLES)
@@ -24,6 +26,7 @@ def leg_root_rotations(xp: Any = np) -> Any:
     return xp.stack(rows, axis=-2)
 
 
+@numpy_constant
 def leg_root_positions(params: HexapodParams, xp: Any = np) -> Any:
     """Origins of the leg frames 0 in the body frame (on the hip plane), (6, 3)."""
     angles = xp.asarray(C.LEG_ANGLES)
