@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from hexapod_mjx.params import HexapodParams
+from hexapod_mjx.runtime import commands as runtime_commands
 
 
 @dataclass(frozen=True)
@@ -324,6 +325,24 @@ COMMANDS: list[Command] = [
         "walk a batch of robots with the thesis controller, print metrics",
         _add_walk_arguments,
         _run_walk,
+    ),
+    Command(
+        "export",
+        "write a runtime bundle (controller parameters, interface, policy) with a hashed manifest",
+        runtime_commands.add_export_arguments,
+        runtime_commands.run_export,
+    ),
+    Command(
+        "run",
+        "run a bundle in the NumPy runtime on mujoco, udp or replay hardware",
+        runtime_commands.add_run_arguments,
+        runtime_commands.run_run,
+    ),
+    Command(
+        "hw-sim",
+        "serve the C MuJoCo robot on UDP as a stand-in hardware process",
+        runtime_commands.add_hw_sim_arguments,
+        runtime_commands.run_hw_sim,
     ),
 ]
 

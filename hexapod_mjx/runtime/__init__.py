@@ -1,0 +1,21 @@
+"""The deterministic runtime controller that drives the hexapod's hardware (NumPy only).
+
+What was tuned in simulation runs here unchanged: the same controller source as training
+(`hexapod_mjx.controllers.walking`, ``xp = numpy``, float64) and, when the bundle carries one, the
+residual MLP, in a fixed-rate read -> update -> write loop, behind the safety supervisor of the
+thesis's robot layer (section 6.2.3). One job per module:
+
+* `bundle`: the exported, self-describing bundle (manifest with hashes, controller parameters,
+  interface layout, policy) and its validating loader;
+* `hardware`: the hardware interface (sensor buffer, enable/disable, current command) that every
+  backend implements: `mujoco_backend` (C MuJoCo in-process with the sensor models),
+  `udp_backend` (binary frames to a hardware process, `udp_protocol`; `hw_sim` is such a process
+  serving the C MuJoCo model), `replay_backend` (a recorded log); an EtherCAT (SOEM) backend fits
+  the same interface;
+* `safety`: limits, the fault supervisor and its events; `bringup`: the staged start;
+* `policy`: the residual MLP in NumPy; `controller`: one control tick; `tick_log`: the per-tick
+  binary log; `loop`: the fixed-rate loop, real-time settings and timing statistics;
+* `commands`: the ``hexapod export``, ``hexapod run`` and ``hexapod hw-sim`` subcommands.
+
+Nothing here imports JAX or torch (a test checks it in a fresh process).
+"""

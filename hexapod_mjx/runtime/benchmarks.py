@@ -1,0 +1,203 @@
+"""Benchmarks of the runtime (they print JSON; not tests): tick compute time and sim-to-sim walking.
+
+    python -m hexapod_mjx.runtime.benchmarks tick [--seconds S] [--json FILE]
+    python -m hexapod_mjx.runtime.benchmarks sim2sim [--seeds 10] [--seconds 10] [--json FILE]
+
+``tick``: the update of one tick (`loop.LoopResult.compute_ns`: counts to angles, supervisor,
+controller, command limit) on the `mujoco` backend, free-running, in the walking stage, for the
+bundle as exported and for the same bundle with a residual MLP (118-256-128-36, ELU, normalizer,
+the rsl-rl layout, random weights), and the same at 1 kHz (``ctrl_dt = sim_dt = 1 ms``), paced, with
+its overruns. ``sim2sim``: the bundle walks on the `mujoco` backend in-process and over `udp`
+against ``hexapod hw-sim`` in another process, one run per seed, against `eval.walk.walk_rollout` in
+MJX for the same controller, command and number of robots (speed after the first gait cycle).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import importlib.metadata
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hexapod_mjx.runtime import bundle as B
+from hexapod_mjx.runtime.bringup import Stage
+from hexapod_mjx.runtime.controller import RuntimeController
+from hexapod_mjx.runtime.loop import percentile_us, run_loop, summary
+from hexapod_mjx.runtime.mujoco_backend import MujocoHardware
+
+
+def _machine() -> dict[str, Any]:
+    versions = {p: importlib.metadata.version(p) for p in ("numpy", "mujoco", "hexapod-mjx")}
+    return {
+        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "cpu_count": os.cpu_count(),
+        "python": platform.python_version(),
+        "versions": versions,
+    }
+
+
+def _random_policy(path: Path, hidden: tuple[int, ...] = (256, 128)) -> Path:
+    """An rsl-rl-layout actor with random weights as ONNX (needs torch; export side only)."""
+    import torch
+
+    from hexapod_mjx.controllers import residual
+
+    torch.manual_seed(0)
+    n_obs = residual.observation_size()
+    layers: list[torch.nn.Module] = []
+    size = n_obs
+    for h in hidden:
+        layers += [torch.nn.Linear(size, h), torch.nn.ELU()]
+        size = h
+    layers.append(torch.nn.Linear(size, 36))
+    model = torch.nn.Sequential(*layers).eval()
+    with torch.no_grad():
+        layers[-1].weight.mul_(0.05)
+    torch.onnx.export(model, (torch.zeros(1, n_obs),), str(path), opset_version=18, input_names=["obs"])
+    return path
+
+
+def _tick_times(bundle: B.Bundle, seconds: float, paced: bool) -> dict[str, Any]:
+    controller = RuntimeController(bundle)
+    hardware = MujocoHardware(controller.robot, seed=0)
+    hardware.open()
+    result = run_loop(hardware, controller, int(round(seconds / controller.dt)), paced=paced)
+    walk = result.stages[: result.ticks] == Stage.WALK
+    compute = result.compute_ns[: result.ticks][walk]
+    out = summary(result, controller, paced)
+    return {
+        "control_hz": round(1.0 / controller.dt),
+        "paced": paced,
+        "walking_ticks": int(walk.sum()),
+        "tick_compute_us_p50": percentile_us(compute, 50),
+        "tick_compute_us_p99": percentile_us(compute, 99),
+        "overruns": out["overruns"],
+        "faults": out["faults"],
+    }
+
+
+def tick_benchmark(seconds: float) -> dict[str, Any]:
+    """Tick compute p50/p99 with and without the policy, at the bundle's rate and at 1 kHz."""
+    from hexapod_mjx.runtime.commands import default_controller_file
+
+    base = default_controller_file()
+    fast_robot = base.controller.robot.replace(sim=dict(sim_dt=0.001, ctrl_dt=0.001))
+    fast = base._replace(controller=dataclasses.replace(base.controller, robot=fast_robot))
+    results: dict[str, Any] = {"machine": _machine(), "runs": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        onnx = _random_policy(Path(tmp) / "policy.onnx")
+        scales = B.PolicyScales(0.02, 0.3)
+        for name, cf in (("bundle rate", base), ("1 kHz", fast)):
+            for with_policy in (False, True):
+                path = B.export_bundle(
+                    Path(tmp) / f"{name}-{with_policy}".replace(" ", "_"),
+                    cf,
+                    policy_onnx=onnx if with_policy else None,
+                    policy_scales=scales if with_policy else None,
+                )
+                run = _tick_times(B.load_bundle(path), seconds, paced=name == "1 kHz")
+                results["runs"].append({"name": name, "policy": with_policy, **run})
+    return results
+
+
+def _mjx_speed(ctrl: Any, command: Any, seeds: int, seconds: float) -> dict[str, Any]:
+    from hexapod_mjx.eval.walk import Segment, walk_rollout
+
+    vx, vy, yaw = command.velocity
+    metrics, _ = walk_rollout(ctrl, [Segment(0.0, vx=vx, vy=vy, yaw_rate=yaw)], seconds, seeds, seed=0)
+    return {"speed_mps": metrics["speed_mps"], "falls": metrics["falls"], "robots": metrics["batch"]}
+
+
+def _runtime_runs(bundle_path: Path, hardware: str, seeds: int, seconds: float) -> list[dict[str, Any]]:
+    runs = []
+    for seed in range(seeds):
+        server = None
+        cmd = [
+            sys.executable,
+            "-m",
+            "hexapod_mjx.cli",
+            "run",
+            "--bundle",
+            str(bundle_path),
+            "--hardware",
+            hardware,
+        ]
+        cmd += ["--seconds", str(seconds), "--free-run", "--quiet", "--seed", str(seed)]
+        if hardware == "udp":
+            server = subprocess.Popen(
+                [sys.executable, "-m", "hexapod_mjx.cli", "hw-sim", "--port", "0", "--seed", str(seed)],
+                stdout=subprocess.PIPE,
+                text=True,
+            )
+            port = server.stdout.readline().rsplit(":", 1)[1].strip()
+            cmd += ["--port", port, "--udp-timeout", "0.5"]
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+        if server is not None:
+            server.kill()
+            server.wait()
+        out = json.loads(done.stdout)
+        runs.append(
+            {
+                "seed": seed,
+                "speed_mps": out["walk_speed_mps"],
+                "faults": out["faults"],
+                "tick_compute_us_p99": out["tick_compute_us_p99"],
+            }
+        )
+    return runs
+
+
+def sim_to_sim(seeds: int, seconds: float) -> dict[str, Any]:
+    """The default bundle on mujoco and udp (one run per seed) against MJX (`seeds` robots)."""
+    from hexapod_mjx.runtime.commands import default_controller_file
+
+    cf = default_controller_file()
+    with tempfile.TemporaryDirectory() as tmp:
+        path = B.export_bundle(Path(tmp) / "bundle", cf)
+        bundle = B.load_bundle(path)
+        walk_seconds = seconds - bundle.bringup.walk_start() - bundle.bringup.command_ramp_seconds
+        mjx = _mjx_speed(cf.controller, cf.command, seeds, walk_seconds)
+        out: dict[str, Any] = {"machine": _machine(), "controller": cf.metadata, "mjx": mjx}
+        for hardware in ("mujoco", "udp"):
+            runs = _runtime_runs(path, hardware, seeds, seconds)
+            speeds = np.array([r["speed_mps"] for r in runs])
+            out[hardware] = {
+                "runs": runs,
+                "speed_mps_mean": float(np.nanmean(speeds)),
+                "speed_ratio_to_mjx": float(np.nanmean(speeds) / mjx["speed_mps"]),
+                "runs_with_faults": sum(bool(r["faults"]) for r in runs),
+            }
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line: ``tick`` or ``sim2sim``; prints the JSON (and writes --json FILE)."""
+    parser = argparse.ArgumentParser(prog="python -m hexapod_mjx.runtime.benchmarks")
+    parser.add_argument("which", choices=("tick", "sim2sim"))
+    parser.add_argument("--seconds", type=float, default=None)
+    parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--json", metavar="FILE")
+    args = parser.parse_args(argv)
+    if args.which == "tick":
+        results = tick_benchmark(args.seconds or 6.0)
+    else:
+        results = sim_to_sim(args.seeds, args.seconds or 12.0)
+    text = json.dumps(results, indent=2) + "\n"
+    sys.stdout.write(text)
+    if args.json:
+        Path(args.json).write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,249 @@
+"""The ``hexapod export``, ``hexapod run`` and ``hexapod hw-sim`` subcommands (see `hexapod_mjx.cli`).
+
+    hexapod export --out DIR [--params FILE] [--policy FILE.onnx]
+    hexapod run --bundle DIR --hardware mujoco|udp|replay [--seconds T] [--log FILE] [--json FILE]
+    hexapod hw-sim [--bundle DIR] [--port 9870] [--loss 0.1]
+
+``run`` prints a live status line to stderr and the summary JSON to stdout; its exit status is 0
+for a run without faults, 3 when the supervisor stopped it (the summary names the cause).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sys
+from typing import Any
+
+DEFAULT_PORT = 9870
+HARDWARE = ("mujoco", "udp", "replay")
+
+
+def _fraction(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0.0 <= value < 1.0:
+        raise argparse.ArgumentTypeError(f"{text!r}: allowed range [0, 1)")
+    return value
+
+
+# --- export --------------------------------------------------------------------------------------
+def add_export_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``hexapod export``."""
+    parser.add_argument("--out", required=True, metavar="DIR", help="the bundle directory to create")
+    parser.add_argument(
+        "--params",
+        metavar="FILE",
+        help="controller parameter file (default: the tuned gait checkpoints/tuned_gait.json when "
+        "installed, else the thesis controller)",
+    )
+    parser.add_argument("--policy", metavar="FILE.onnx", help="residual policy exported by rsl-rl (optional)")
+
+
+def default_controller_file():
+    """The tuned default gait when it ships, else the thesis controller."""
+    from hexapod_mjx.controllers import config
+
+    try:
+        return config.default_controller()
+    except FileNotFoundError:
+        return config.thesis_controller()
+
+
+def run_export(args: argparse.Namespace) -> int:
+    """Writes the bundle and prints its manifest."""
+    from hexapod_mjx.controllers import config
+    from hexapod_mjx.runtime import bundle
+
+    controller = config.load_controller(args.params) if args.params else default_controller_file()
+    scales = None
+    if args.policy:
+        from hexapod_mjx.envs.task import TaskParams  # the scales the residual task trains with
+
+        task = TaskParams()
+        scales = bundle.PolicyScales(task.foot_offset_scale, task.current_scale)
+    out = bundle.export_bundle(args.out, controller, policy_onnx=args.policy, policy_scales=scales)
+    print(json.dumps(bundle.load_bundle(out).manifest, indent=2))
+    return 0
+
+
+# --- run -----------------------------------------------------------------------------------------
+def add_run_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``hexapod run``."""
+    from hexapod_mjx.cli import positive_float_arg as _positive  # here: hexapod_mjx.cli imports us
+
+    parser.add_argument("--bundle", required=True, metavar="DIR", help="bundle from hexapod export")
+    parser.add_argument("--hardware", choices=HARDWARE, default="mujoco")
+    parser.add_argument("--seconds", type=_positive, default=10.0, metavar="T")
+    parser.add_argument("--seed", type=int, default=0, help="mujoco: sensor noise and start pose")
+    parser.add_argument("--host", default="127.0.0.1", help="udp: the hardware process")
+    parser.add_argument("--port", type=int, default=DEFAULT_PORT, help="udp: its port")
+    parser.add_argument(
+        "--udp-timeout", type=_positive, default=None, metavar="S", help="udp: wait per sensor frame"
+    )
+    parser.add_argument("--replay", metavar="LOG", help="replay: the tick log to play back")
+    parser.add_argument("--log", metavar="FILE", help="write the per-tick binary log (and FILE.events.jsonl)")
+    parser.add_argument("--json", metavar="FILE", help="also write the summary to FILE")
+    parser.add_argument(
+        "--free-run", action="store_true", help="no pacing: run as fast as possible (simulator, replay)"
+    )
+    parser.add_argument(
+        "--realtime",
+        action="store_true",
+        help="request SCHED_FIFO, mlockall and CPU pinning (warns for each the system refuses)",
+    )
+    parser.add_argument("--rt-priority", type=int, default=80, choices=range(1, 100), metavar="1-99")
+    parser.add_argument("--cpu", type=int, default=None, help="with --realtime: the CPU (default: the last)")
+    parser.add_argument("--quiet", action="store_true", help="no status line")
+
+
+def _hardware(args: argparse.Namespace, robot: Any, dt: float):
+    if args.hardware == "mujoco":
+        from hexapod_mjx.runtime.mujoco_backend import MujocoHardware
+
+        return MujocoHardware(robot, seed=args.seed)
+    if args.hardware == "udp":
+        from hexapod_mjx.runtime.udp_backend import UdpHardware
+
+        timeout = args.udp_timeout or (dt if args.free_run else 0.5 * dt)
+        return UdpHardware(args.host, args.port, receive_timeout=timeout)
+    if not args.replay:
+        raise SystemExit("hexapod run: --hardware replay needs --replay LOG")
+    from hexapod_mjx.runtime.replay_backend import ReplayHardware
+
+    return ReplayHardware(args.replay)
+
+
+def run_run(args: argparse.Namespace) -> int:
+    """Loads the bundle, runs the loop, prints the summary."""
+    from hexapod_mjx.runtime import bundle as bundle_module
+    from hexapod_mjx.runtime import loop
+    from hexapod_mjx.runtime.controller import RuntimeController
+    from hexapod_mjx.runtime.hardware import HardwareError
+    from hexapod_mjx.runtime.safety import Fault, SafetyEvent
+    from hexapod_mjx.runtime.tick_log import TickLog
+
+    try:
+        bundle = bundle_module.load_bundle(args.bundle)
+    except ValueError as e:
+        print(f"hexapod run: refusing to run: {e}", file=sys.stderr)
+        return 2
+    controller = RuntimeController(bundle)
+    dt = controller.dt
+    hardware = _hardware(args, controller.robot, dt)
+    ticks = int(round(args.seconds / dt))
+    if args.hardware == "replay":
+        ticks = len(hardware.records)
+    paced = not args.free_run
+    if args.realtime:
+        cpu = args.cpu if args.cpu is not None else max(os.sched_getaffinity(0))
+        for warning in loop.configure_realtime(args.rt_priority, cpu):
+            print(f"hexapod run: warning: {warning}", file=sys.stderr)
+    elif paced:
+        print(
+            "hexapod run: warning: no real-time scheduling (pass --realtime to request it)", file=sys.stderr
+        )
+    log = None
+    if args.log:
+        header = {
+            "backend": hardware.name,
+            "control_dt": dt,
+            "bundle_manifest_sha256": bundle_module.sha256(bundle.path / bundle_module.MANIFEST),
+        }
+        log = TickLog(args.log, header)
+
+    def report(event: SafetyEvent) -> None:
+        print(
+            f"\nhexapod run: safety {event.kind} at tick {event.tick} ({event.time:.3f} s): {event.cause}",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    def status(tick: int, r: loop.LoopResult) -> None:
+        p99 = loop.percentile_us(r.compute_ns[: tick + 1], 99)
+        line = (
+            f"t {tick * dt:7.2f} s  stage {loop.Stage(int(r.stages[tick])).name:<11} "
+            f"tick p99 {p99:7.0f} us  overruns {r.overruns}  events {len(r.events)}"
+        )
+        print(
+            ("\r" if sys.stderr.isatty() else "") + line,
+            end="" if sys.stderr.isatty() else "\n",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    estop = []
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        estop.append(f"signal {signal.Signals(signum).name}")
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        hardware.open()
+    except HardwareError as e:
+        print(f"hexapod run: {e}", file=sys.stderr)
+        return 2
+    try:
+        result = loop.run_loop(
+            hardware,
+            controller,
+            ticks,
+            paced=paced,
+            log=log,
+            report=report,
+            status=None if args.quiet else status,
+            estop=estop,
+        )
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        hardware.close()
+        if log is not None:
+            log.close()
+    out = loop.summary(result, controller, paced)
+    out["hardware"] = hardware.name
+    for counter in ("received", "lost", "corrupted"):
+        if hasattr(hardware, counter):
+            out[f"udp_{counter}"] = getattr(hardware, counter)
+    text = json.dumps(out, indent=2) + "\n"
+    if not args.quiet:
+        print(file=sys.stderr)
+    sys.stdout.write(text)
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as f:
+            f.write(text)
+    return 3 if result.faults != Fault.NONE else 0
+
+
+# --- hw-sim --------------------------------------------------------------------------------------
+def add_hw_sim_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``hexapod hw-sim``."""
+    from hexapod_mjx.cli import positive_float_arg as _positive  # here: hexapod_mjx.cli imports us
+
+    parser.add_argument("--bundle", metavar="DIR", help="simulate this bundle's robot (default: nominal)")
+    parser.add_argument("--host", default="127.0.0.1")
+    parser.add_argument("--port", type=int, default=DEFAULT_PORT, help="0: any free port (printed)")
+    parser.add_argument(
+        "--loss", type=_fraction, default=0.0, help="drop each datagram with this probability"
+    )
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--idle-timeout", type=_positive, default=10.0, metavar="S")
+
+
+def run_hw_sim(args: argparse.Namespace) -> int:
+    """Serves the simulated robot until idle; prints its counters."""
+    from hexapod_mjx.params import HexapodParams
+    from hexapod_mjx.runtime.hw_sim import serve
+
+    robot = HexapodParams()
+    if args.bundle:
+        from hexapod_mjx.runtime.bundle import load_bundle
+
+        robot = load_bundle(args.bundle).controller.controller.robot
+    counters = serve(robot, args.host, args.port, args.loss, args.seed, args.idle_timeout)
+    print(json.dumps(counters), flush=True)
+    return 0

@@ -1,0 +1,125 @@
+"""One control tick of the runtime: bring-up stages, the thesis walking controller, the residual policy.
+
+The walking stage calls `controllers.walking.walking_step` with ``xp = numpy`` in float64: the
+same source as training, never a copy. Everything depends on the tick number and the readings
+only (no clocks, no randomness), so a replayed log repeats the commands bit for bit.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from hexapod_mjx import constants as C
+from hexapod_mjx.controllers import gait, residual, stand, walking
+from hexapod_mjx.runtime.bringup import Stage, residual_fade, stage_at
+from hexapod_mjx.runtime.bundle import Bundle
+from hexapod_mjx.runtime.policy import MlpPolicy
+
+
+class Readings(NamedTuple):
+    """Sensor values in SI units, one robot (arrays preallocated by the loop)."""
+
+    joint_angle: np.ndarray  # (18,) kinematic
+    motor_angle: np.ndarray  # (18,) dynamic, joint side
+    gyro: np.ndarray  # (3,)
+    roll_pitch: np.ndarray  # (2,)
+
+
+def smoothstep(x: float) -> float:
+    """3 x^2 - 2 x^3 on [0, 1]: zero slope at both ends (the interpolation to home)."""
+    return x * x * (3.0 - 2.0 * x)
+
+
+class RuntimeController:
+    """The controller of a bundle, ticked by the loop.
+
+    Attributes after each `tick`: ``stage``, ``info`` (the walking tick's `walking.TickInfo`, or
+    None before walking), ``action`` (36,) the clipped policy action (zeros without a policy),
+    ``action_clipped`` (the policy asked for more than [-1, 1]).
+    """
+
+    def __init__(self, bundle: Bundle) -> None:
+        self.bundle = bundle
+        self.ctrl = bundle.controller.controller
+        self.robot = self.ctrl.robot
+        self.dt = self.robot.sim.ctrl_dt
+        self.velocity = np.asarray(bundle.controller.command.velocity, dtype=float)
+        self.hold = stand.home_hold_reference(self.robot)
+        self.hold_gains = stand.HoldGains()
+        self.state = walking.init_walking(self.ctrl, np)
+        self.home_joint = np.asarray(bundle.interface["home_joint_angle"], dtype=float)
+        self.home_motor = np.asarray(bundle.interface["home_motor_angle"], dtype=float)
+        self.policy = None
+        if bundle.policy is not None:
+            layout = bundle.interface["policy"]
+            self.policy = MlpPolicy(bundle.policy, layout["observation_size"], layout["action_size"])
+        self.action = np.zeros(2 * C.NUM_JOINTS)
+        self.action_clipped = False
+        self.previous_joint = self.home_joint.copy()
+        self.previous_motor = self.home_motor.copy()
+        self.start_motor = self.home_motor.copy()
+        self.current = np.zeros(C.NUM_JOINTS)
+        self.stage = Stage.ZERO_TORQUE
+        self.info: walking.TickInfo | None = None
+        self.first_tick = True
+
+    def _hold(self, r: Readings, motor_reference: np.ndarray, feedforward_scale: float) -> np.ndarray:
+        velocity = (r.motor_angle - self.previous_motor) / self.dt
+        ref = self.hold._replace(
+            motor_angle=motor_reference, feedforward_torque=feedforward_scale * self.hold.feedforward_torque
+        )
+        return stand.hold_current(r.motor_angle, velocity, ref, self.hold_gains, self.robot)
+
+    def _residual(self, r: Readings, command: np.ndarray, time: float) -> walking.Residual | None:
+        if self.policy is None:
+            return None
+        observation = residual.sensed_observation(
+            gyro=r.gyro,
+            roll_pitch=r.roll_pitch,
+            joint=r.joint_angle - self.home_joint,
+            motor=r.motor_angle - self.home_motor,
+            joint_rate=(r.joint_angle - self.previous_joint) / self.dt,
+            motor_rate=(r.motor_angle - self.previous_motor) / self.dt,
+            gait_phase=self.state.gait.phase,
+            command=command,
+            last_action=self.action,
+        )
+        raw = self.policy(observation)
+        self.action_clipped = bool(np.any(np.abs(raw) > 1.0))
+        np.clip(raw, -1.0, 1.0, out=self.action)
+        self.action[~np.isfinite(raw)] = np.nan  # a non-finite action reaches the supervisor
+        scales = self.bundle.policy_scales
+        return residual.residual_from_action(
+            residual_fade(time, self.bundle.bringup) * self.action, scales.foot_offset, scales.current
+        )
+
+    def tick(self, tick: int, r: Readings) -> np.ndarray:
+        """Motor currents (18,) A for this tick's readings (before the supervisor's clamp)."""
+        time = tick * self.dt
+        if self.first_tick:
+            self.previous_joint[:], self.previous_motor[:] = r.joint_angle, r.motor_angle
+            self.first_tick = False
+        point = stage_at(time, self.bundle.bringup)
+        self.stage = point.stage
+        if point.stage == Stage.ZERO_TORQUE:
+            self.current[:] = 0.0
+            self.start_motor[:] = r.motor_angle
+        elif point.stage == Stage.TO_HOME:
+            s = smoothstep(point.progress)
+            reference = self.start_motor + s * (self.hold.motor_angle - self.start_motor)
+            self.current[:] = self._hold(r, reference, s)
+        elif point.stage == Stage.STAND:
+            self.current[:] = self._hold(r, self.hold.motor_angle, 1.0)
+        else:
+            command_velocity = point.progress * self.velocity
+            command = gait.gait_command(self.ctrl.gait, *command_velocity)
+            correction = self._residual(r, command_velocity, time)
+            meas = walking.Measurements(r.joint_angle, r.motor_angle, r.gyro, r.roll_pitch)
+            self.state, current, self.info = walking.walking_step(
+                self.state, meas, command, self.ctrl, np, correction
+            )
+            self.current[:] = current
+        self.previous_joint[:], self.previous_motor[:] = r.joint_angle, r.motor_angle
+        return self.current

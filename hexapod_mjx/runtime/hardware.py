@@ -1,0 +1,112 @@
+"""The hardware interface of the runtime: what every backend reads and writes.
+
+Sensors in: joint encoder counts (absolute, 4096 per revolution, kinematic angles
+[theta1, theta2, theta3]), motor encoder counts (Hall, counted at the joint side, dynamic angles
+[theta1, theta2, vartheta3], eq. 4.3), the IMU (gyro, accelerometer, roll/pitch) and the E-stop
+input. Commands out: 18 motor currents (A) and drive enable/disable. The "hardware interfaces" of
+thesis 6.2.3 turn counts into angles: `joint_angles` / `motor_angles`.
+
+A backend implements `Hardware`: `open`, `read` (fills a preallocated `SensorBuffer`, returns
+whether the frame is fresh), `write`, `enable`, `disable`, `close`. Backends here: `mujoco`
+(`mujoco_backend`), `udp` (`udp_backend`), `replay` (`replay_backend`). An EtherCAT backend (SOEM,
+as on the thesis's robot with its two Beckhoff FB1111 boards) maps the same calls onto the
+process data image: `read` after ``ec_receive_processdata``, `write` before ``ec_send_processdata``,
+enable/disable through the drives' control word.
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from hexapod_mjx import constants as C
+from hexapod_mjx import sensors
+from hexapod_mjx.params import HexapodParams
+
+SENSOR_ARRAYS = ("joint_counts", "motor_counts", "gyro", "accelerometer", "roll_pitch", "base_truth")
+
+
+@dataclass
+class SensorBuffer:
+    """One sensor frame, preallocated and filled in place by `Hardware.read`.
+
+    ``base_truth`` is the simulated torso pose (x, y, z, qw, qx, qy, qz) from simulator backends
+    (for the sim-to-sim distance), NaN on hardware; the controller never reads it.
+    """
+
+    joint_counts: np.ndarray = field(default_factory=lambda: np.zeros(C.NUM_JOINTS, np.int32))
+    motor_counts: np.ndarray = field(default_factory=lambda: np.zeros(C.NUM_JOINTS, np.int32))
+    gyro: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    accelerometer: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    roll_pitch: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    base_truth: np.ndarray = field(default_factory=lambda: np.full(7, np.nan))
+    estop: bool = False
+    sequence: int = 0
+
+    def load(self, record: Any) -> None:
+        """Copies the `SENSOR_ARRAYS` from a record with those fields (a log record, a UDP frame)."""
+        for name in SENSOR_ARRAYS:
+            getattr(self, name)[:] = record[name]
+
+    def store(self, record: Any) -> None:
+        """Copies the `SENSOR_ARRAYS` into a record with those fields."""
+        for name in SENSOR_ARRAYS:
+            record[name] = getattr(self, name)
+
+    def copy_from(self, other: SensorBuffer) -> None:
+        """Makes this buffer equal to another."""
+        self.load({name: getattr(other, name) for name in SENSOR_ARRAYS})
+        self.estop, self.sequence = other.estop, other.sequence
+
+
+class HardwareError(RuntimeError):
+    """A backend cannot go on (lost connection, simulator diverged, log exhausted)."""
+
+
+class Hardware(abc.ABC):
+    """A robot (or a stand-in) behind the runtime loop."""
+
+    name: str = "hardware"
+
+    @abc.abstractmethod
+    def open(self) -> None:
+        """Connects; afterwards `read` returns frames. Drives stay disabled."""
+
+    @abc.abstractmethod
+    def read(self, out: SensorBuffer) -> bool:
+        """Fills `out` with the newest sensor frame; False when no new frame arrived (then `out`
+        keeps the last one)."""
+
+    @abc.abstractmethod
+    def write(self, current: np.ndarray) -> None:
+        """Sends 18 motor currents (A, leg-major); a disabled drive applies none."""
+
+    @abc.abstractmethod
+    def enable(self) -> None:
+        """Powers the drives."""
+
+    @abc.abstractmethod
+    def disable(self) -> None:
+        """Switches the drives off (no current flows)."""
+
+    def close(self) -> None:
+        """Releases the connection (disables the drives first)."""
+        self.disable()
+
+
+def motor_counts_per_rev(robot: HexapodParams) -> float:
+    """Motor encoder counts per joint-side revolution: Hall counts per motor turn times the gear."""
+    return robot.sensor.motor_encoder_counts * robot.actuator.gear_ratio
+
+
+def joint_angles(counts: np.ndarray, robot: HexapodParams, out: np.ndarray | None = None) -> np.ndarray:
+    """Joint encoder counts to kinematic angles [theta1, theta2, theta3] (rad)."""
+    return np.multiply(counts, sensors.encoder_resolution(robot.sensor.joint_encoder_counts), out=out)
+
+
+def motor_angles(counts: np.ndarray, robot: HexapodParams, out: np.ndarray | None = None) -> np.ndarray:
+    """Motor encoder counts to joint-side motor angles phi, dynamic convention (rad)."""
+    return np.multiply(counts, sensors.encoder_resolution(motor_counts_per_rev(robot)), out=out)

@@ -1,0 +1,236 @@
+"""The safety supervisor of the runtime (thesis 6.2.3 "Safety", and common deploy practice).
+
+The thesis's safety component "acts as an emergency button on a software level": it can disable
+the actuators and overrule the control signal, checks at initialization that the actuator
+encoders do not differ from the joint encoders, and watches for a broken cable and for joints
+leaving their safety limits. This module adds what deploy runtimes do besides: a current clamp,
+a tilt limit, non-finite values, a watchdog on stale sensor data and the E-stop.
+
+Every fault is latched: the supervisor then commands zero current and the loop disables the
+drives (the thesis's "disable actuators"), and every event is reported with its cause. The
+current clamp is the one non-fatal check: clamping is flagged per tick in the log and reported as
+an event each time it starts.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from hexapod_mjx import constants as C
+from hexapod_mjx import kinematics
+from hexapod_mjx.params import HexapodParams, Validated, param
+
+
+class Fault(enum.IntFlag):
+    """Fault bits (the per-tick log stores their OR)."""
+
+    NONE = 0
+    NONFINITE_SENSOR = 1
+    NONFINITE_COMMAND = 2
+    ENCODER_MISMATCH = 4
+    JOINT_LIMIT = 8
+    CABLE_BREAK = 16
+    TILT = 32
+    STALE_SENSOR = 64
+    ESTOP = 128
+    HARDWARE = 256
+
+
+@dataclass(frozen=True)
+class SafetyLimits(Validated):
+    """Thresholds of the safety supervisor (carried in the bundle)."""
+
+    encoder_mismatch: float = param(
+        0.05,
+        unit="rad",
+        lo=0.0,
+        lo_open=True,
+        source="thesis 6.2.3",
+        why="at start, with no torque, the motor and joint encoders of each joint must agree to "
+        "this (spring deflection); above it an encoder is mis-initialized",
+    )
+    joint_margin: float = param(
+        0.02,
+        unit="rad",
+        lo=0.0,
+        hi=0.5,
+        source="thesis 6.2.3",
+        why="safety range of each joint: the hard stops less this margin",
+    )
+    cable_break_deflection: float = param(
+        0.35,
+        unit="rad",
+        lo=0.0,
+        lo_open=True,
+        source="thesis 6.2.3 / chosen",
+        why="2.4x the 0.144 rad the 100 N m/rad springs deflect under the 14.4 N m of the 5 A "
+        "current limit: only a broken cable or rod lets motor and joint drift this far apart",
+    )
+    tilt: float = param(
+        0.5, unit="rad", lo=0.0, hi=1.6, lo_open=True, source="chosen", why="largest roll or pitch"
+    )
+    stale_timeout: float = param(
+        0.025,
+        unit="s",
+        lo=0.0,
+        lo_open=True,
+        source="chosen",
+        why="watchdog: longest time without a fresh sensor frame (about 6 ticks at 250 Hz); single "
+        "lost frames are bridged by the last reading",
+    )
+
+
+class SafetyEvent(NamedTuple):
+    """One safety event: when, which fault (or ``"clamp"``), and why in words."""
+
+    tick: int
+    time: float
+    kind: str
+    cause: str
+
+
+class Supervisor:
+    """Per-tick safety checks with latched faults (preallocated; no allocation in `check`).
+
+    Args:
+      limits: the thresholds.
+      robot: the robot (hard stops, current limit).
+      control_dt: tick period (s), for the watchdog.
+      report: called with each `SafetyEvent` as it happens.
+    """
+
+    def __init__(self, limits: SafetyLimits, robot: HexapodParams, control_dt: float, report: Any) -> None:
+        self.limits = limits
+        self.report = report
+        self.lower = np.tile(robot.joint_lower, C.NUM_LEGS) + limits.joint_margin
+        self.upper = np.tile(robot.joint_upper, C.NUM_LEGS) - limits.joint_margin
+        self.current_limit = float(robot.actuator.current_limit)
+        self.stale_ticks_allowed = int(np.floor(limits.stale_timeout / control_dt + 1e-9))
+        self.faults = Fault.NONE
+        self.stale_ticks = 0
+        self.clamping = False
+        self.deflection = np.zeros(C.NUM_JOINTS)
+
+    @property
+    def tripped(self) -> bool:
+        """True once any fault has latched."""
+        return self.faults != Fault.NONE
+
+    def trip(self, tick: int, time: float, fault: Fault, cause: str) -> None:
+        """Latches a fault (first cause of each kind reported)."""
+        if fault & self.faults:
+            return
+        self.faults |= fault
+        self.report(SafetyEvent(tick, time, fault.name or "NONE", cause))
+
+    def _spring_deflection(self, joint_angle: Any, motor_angle: Any) -> Any:
+        """q_sea - phi per joint (eq. 4.14), joint angles kinematic, motor angles dynamic (eq. 4.3)."""
+        q = kinematics.dynamic_angles(joint_angle.reshape(C.NUM_LEGS, 3)).reshape(-1)
+        np.subtract(q, motor_angle, out=self.deflection)
+        return self.deflection
+
+    def check_start(self, tick: int, time: float, joint_angle: Any, motor_angle: Any) -> None:
+        """Encoder initialization check (6.2.3): with no torque, motor and joint encoders agree."""
+        deflection = np.abs(self._spring_deflection(joint_angle, motor_angle))
+        worst = int(np.argmax(deflection))
+        if deflection[worst] > self.limits.encoder_mismatch:
+            self.trip(
+                tick,
+                time,
+                Fault.ENCODER_MISMATCH,
+                f"{C.LINK_JOINTS[worst]}: motor and joint encoders differ by {deflection[worst]:.4f} rad "
+                f"at start (allowed {self.limits.encoder_mismatch} rad)",
+            )
+
+    def check_sensors(
+        self,
+        tick: int,
+        time: float,
+        fresh: bool,
+        estop: bool,
+        joint_angle: Any,
+        motor_angle: Any,
+        gyro: Any,
+        roll_pitch: Any,
+    ) -> None:
+        """The checks on one tick's readings; latches faults (see `Fault`)."""
+        if estop:
+            self.trip(tick, time, Fault.ESTOP, "E-stop pressed (hardware input)")
+        self.stale_ticks = 0 if fresh else self.stale_ticks + 1
+        if self.stale_ticks > self.stale_ticks_allowed:
+            self.trip(
+                tick,
+                time,
+                Fault.STALE_SENSOR,
+                f"watchdog: no fresh sensor frame for {self.stale_ticks} ticks "
+                f"(allowed {self.stale_ticks_allowed}, {self.limits.stale_timeout} s)",
+            )
+        for name, values in (
+            ("joint encoder", joint_angle),
+            ("motor encoder", motor_angle),
+            ("gyro", gyro),
+            ("roll/pitch", roll_pitch),
+        ):
+            if not np.all(np.isfinite(values)):
+                bad = int(np.flatnonzero(~np.isfinite(values))[0])
+                self.trip(
+                    tick, time, Fault.NONFINITE_SENSOR, f"{name} element {bad} is {values[bad]} (non-finite)"
+                )
+                return
+        below, above = joint_angle < self.lower, joint_angle > self.upper
+        if below.any() or above.any():
+            j = int(np.flatnonzero(below | above)[0])
+            self.trip(
+                tick,
+                time,
+                Fault.JOINT_LIMIT,
+                f"{C.LINK_JOINTS[j]} at {joint_angle[j]:.4f} rad, outside its safety range "
+                f"[{self.lower[j]:.4f}, {self.upper[j]:.4f}] rad",
+            )
+        deflection = np.abs(self._spring_deflection(joint_angle, motor_angle))
+        worst = int(np.argmax(deflection))
+        if deflection[worst] > self.limits.cable_break_deflection:
+            self.trip(
+                tick,
+                time,
+                Fault.CABLE_BREAK,
+                f"{C.LINK_JOINTS[worst]}: spring deflection {deflection[worst]:.4f} rad exceeds the possible "
+                f"{self.limits.cable_break_deflection} rad (broken cable or spring)",
+            )
+        tilt = np.abs(roll_pitch)
+        if tilt.max() > self.limits.tilt:
+            axis = ("roll", "pitch")[int(np.argmax(tilt))]
+            self.trip(tick, time, Fault.TILT, f"{axis} {tilt.max():.3f} rad beyond {self.limits.tilt} rad")
+
+    def limit_command(self, tick: int, time: float, current: Any, out: Any) -> bool:
+        """Writes the command to send into `out`: zero once tripped, else `current` clamped to the
+        amplifier limit. A non-finite command trips the supervisor. Returns True when it clamped."""
+        if not np.all(np.isfinite(current)):
+            bad = int(np.flatnonzero(~np.isfinite(current))[0])
+            self.trip(
+                tick,
+                time,
+                Fault.NONFINITE_COMMAND,
+                f"controller current {C.MOTOR_ACTUATORS[bad]} is non-finite",
+            )
+        if self.tripped:
+            out[:] = 0.0
+            return False
+        np.clip(current, -self.current_limit, self.current_limit, out=out)
+        clamped = bool(np.any(out != current))
+        if clamped and not self.clamping:
+            j = int(np.argmax(np.abs(current)))
+            self.report(
+                SafetyEvent(
+                    tick,
+                    time,
+                    "clamp",
+                    f"{C.MOTOR_ACTUATORS[j]} asked {current[j]:.3f} A; clamped to +-{self.current_limit} A",
+                )
+            )
+        self.clamping = clamped
+        return clamped

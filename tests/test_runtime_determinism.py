@@ -1,0 +1,179 @@
+"""The NumPy runtime: replays are bit-identical (in this process and another), and its controller
+equals the JAX controller in float64 on the recorded trajectory to 1e-9."""
+
+from __future__ import annotations
+
+import pathlib
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hexapod_mjx.controllers import config, gait, walking
+from hexapod_mjx.runtime import bundle as B
+from hexapod_mjx.runtime.bringup import Stage, stage_at
+from hexapod_mjx.runtime.controller import RuntimeController
+from hexapod_mjx.runtime.hardware import joint_angles, motor_angles
+from hexapod_mjx.runtime.loop import run_loop
+from hexapod_mjx.runtime.mujoco_backend import MujocoHardware
+from hexapod_mjx.runtime.replay_backend import ReplayHardware
+from hexapod_mjx.runtime.tick_log import TickLog, read_log
+
+SECONDS = 3.0  # bring-up 1.52 s, then 1.5 s of walking
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory) -> tuple[pathlib.Path, pathlib.Path]:
+    """A bundle of the thesis controller and the log of a mujoco run of it."""
+    root = tmp_path_factory.mktemp("runtime")
+    path = B.export_bundle(root / "bundle", config.thesis_controller())
+    controller = RuntimeController(B.load_bundle(path))
+    hardware = MujocoHardware(controller.robot, seed=3)
+    hardware.open()
+    log = TickLog(root / "run.log", {"backend": "mujoco"})
+    result = run_loop(hardware, controller, int(SECONDS / controller.dt), paced=False, log=log)
+    log.close()
+    assert result.faults == 0 and result.end == "time"
+    return path, root / "run.log"
+
+
+def _replay(bundle_path: pathlib.Path, log_path: pathlib.Path) -> np.ndarray:
+    controller = RuntimeController(B.load_bundle(bundle_path))
+    hardware = ReplayHardware(log_path)
+    hardware.open()
+    run_loop(hardware, controller, len(hardware.records) + 1, paced=False)
+    return hardware.commands[: hardware.written]
+
+
+def test_the_run_walks_through_every_stage(recorded):
+    _, log_path = recorded
+    _, rec = read_log(log_path)
+    assert set(np.unique(rec["stage"])) == {Stage.ZERO_TORQUE, Stage.TO_HOME, Stage.STAND, Stage.WALK}
+    assert rec["fresh"].all() and not rec["faults"].any()
+    walk = rec[rec["stage"] == Stage.WALK]
+    assert np.ptp(walk["gait_phase"]) > 0.9  # a full cycle
+    assert np.abs(walk["command"]).max() > 0.5  # the controller works, not a zero command
+
+
+def test_replay_is_bit_identical_twice_and_to_the_recording(recorded):
+    bundle_path, log_path = recorded
+    _, rec = read_log(log_path)
+    first, second = _replay(bundle_path, log_path), _replay(bundle_path, log_path)
+    assert first.shape == rec["command"].shape
+    assert np.array_equal(first, second)
+    assert np.array_equal(first, rec["command"])
+
+
+def test_replay_in_another_process_is_bit_identical(recorded, tmp_path):
+    bundle_path, log_path = recorded
+    out = tmp_path / "replay.log"
+    cmd = [
+        sys.executable,
+        "-m",
+        "hexapod_mjx.cli",
+        "run",
+        "--bundle",
+        str(bundle_path),
+        "--hardware",
+        "replay",
+        "--replay",
+        str(log_path),
+        "--free-run",
+        "--quiet",
+        "--log",
+        str(out),
+    ]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    _, original = read_log(log_path)
+    _, replayed = read_log(out)
+    assert np.array_equal(replayed["command"], original["command"])
+    assert np.array_equal(replayed["controller_current"], original["controller_current"])
+
+
+def test_numpy_runtime_equals_the_jax_controller_in_float64(recorded):
+    """The recorded walking ticks through jitted JAX `walking_step` (float64): currents to 1e-9."""
+    bundle_path, log_path = recorded
+    bundle = B.load_bundle(bundle_path)
+    ctrl, robot = bundle.controller.controller, bundle.controller.controller.robot
+    _, rec = read_log(log_path)
+    walk = np.flatnonzero(rec["stage"] == Stage.WALK)
+    dt = robot.sim.ctrl_dt
+    velocity = np.asarray(bundle.controller.command.velocity)
+    commands = [
+        gait.gait_command(ctrl.gait, *(stage_at(k * dt, bundle.bringup).progress * velocity)) for k in walk
+    ]
+    command = gait.GaitCommand(
+        *(jnp.asarray(np.stack([getattr(c, f) for c in commands])) for f in gait.GaitCommand._fields)
+    )
+    meas = walking.Measurements(
+        jnp.asarray(joint_angles(rec["joint_counts"][walk], robot)),
+        jnp.asarray(motor_angles(rec["motor_counts"][walk], robot)),
+        jnp.asarray(rec["gyro"][walk]),
+        jnp.asarray(rec["roll_pitch"][walk]),
+    )
+
+    @jax.jit
+    def run(meas, command):
+        def body(state, x):
+            state, current, _ = walking.walking_step(
+                state, walking.Measurements(*x[0]), gait.GaitCommand(*x[1]), ctrl, jnp
+            )
+            return state, current
+
+        return jax.lax.scan(body, walking.init_walking(ctrl, jnp), (tuple(meas), tuple(command)))[1]
+
+    current = np.asarray(run(meas, command))
+    assert current.dtype == np.float64
+    expected = rec["controller_current"][walk]
+    assert np.abs(expected).max() > 0.5
+    assert np.abs(current - expected).max() < 1e-9
+
+
+def test_memoized_numpy_constants_are_exact_read_only_and_bypassed_under_jax(monkeypatch):
+    """`memo.numpy_constant` (the NumPy tick's precomputed leg frames and joint filters) changes no
+    bit of the controller, caches per parameter object, and leaves JAX calls alone."""
+    from hexapod_mjx import frames
+    from hexapod_mjx.controllers import joint_control
+
+    ctrl = config.thesis_controller().controller
+    home = np.tile(ctrl.robot.home_dynamic_angles(), 6)
+    rng = np.random.default_rng(1)
+    inputs = [
+        walking.Measurements(
+            home + 0.01 * rng.standard_normal(18),
+            home,
+            0.1 * rng.standard_normal(3),
+            0.01 * rng.standard_normal(2),
+        )
+        for _ in range(60)
+    ]
+    command = gait.gait_command(ctrl.gait, 0.12, 0.0, 0.0)
+
+    def currents():
+        state, out = walking.init_walking(ctrl, np), []
+        for meas in inputs:
+            state, current, _ = walking.walking_step(state, meas, command, ctrl, np)
+            out.append(current)
+        return np.array(out)
+
+    cached = currents()
+    rotations = frames.leg_root_rotations(np)
+    assert rotations is frames.leg_root_rotations(np) and not rotations.flags.writeable
+    other = joint_control.JointControlParams(gain=(1.0, 1.0, 1.0))
+    assert not np.array_equal(
+        joint_control.controller_biquad(other, 0.004, np).b,
+        joint_control.controller_biquad(ctrl.joint, 0.004, np).b,
+    )
+    assert isinstance(frames.leg_root_rotations(jnp), jax.Array)  # JAX: computed, not cached
+    for module, name in (
+        (frames, "leg_root_rotations"),
+        (frames, "leg_root_positions"),
+        (joint_control, "per_joint"),
+        (joint_control, "controller_biquad"),
+    ):
+        monkeypatch.setattr(module, name, getattr(module, name).__wrapped__)
+    assert np.array_equal(cached, currents())

@@ -1,0 +1,177 @@
+"""Faults end in the safe state (zero current, drives disabled) with the cause logged, no crash."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hexapod_mjx import kinematics
+from hexapod_mjx.controllers import config
+from hexapod_mjx.runtime import bundle as B
+from hexapod_mjx.runtime.bringup import Stage
+from hexapod_mjx.runtime.controller import RuntimeController
+from hexapod_mjx.runtime.hardware import SensorBuffer, motor_counts_per_rev
+from hexapod_mjx.runtime.loop import run_loop
+from hexapod_mjx.runtime.mujoco_backend import MujocoHardware
+from hexapod_mjx.runtime.safety import Fault, SafetyLimits, Supervisor
+from hexapod_mjx.runtime.tick_log import TickLog, read_events, read_log
+
+FAULT_TICK = 420  # in the walking stage (starts at tick 380)
+
+
+class Faulty(MujocoHardware):
+    """The mujoco backend with one sensor fault injected from `FAULT_TICK` on; records enable state."""
+
+    def __init__(self, robot, fault: str) -> None:
+        super().__init__(robot, seed=1)
+        self.fault, self.tick, self.enabled_log = fault, 0, []
+
+    def read(self, out: SensorBuffer) -> bool:
+        fresh = super().read(out)
+        k, self.tick = self.tick, self.tick + 1
+        if self.fault == "mismatch" and k == 0:
+            out.motor_counts[4] += int(0.2 / (2 * np.pi / motor_counts_per_rev(self.robot)))
+        if k < FAULT_TICK:
+            return fresh
+        if self.fault == "nan":
+            out.gyro[1] = np.nan
+        elif self.fault == "cable":  # leg 2 joint 2's cable broke: its motor runs away from the joint
+            out.motor_counts[4] += (k - FAULT_TICK + 1) * 40
+        elif self.fault == "stale":
+            return False
+        elif self.fault == "estop":
+            out.estop = True
+        return fresh
+
+    def write(self, current: np.ndarray) -> None:
+        self.enabled_log.append((self.enabled, np.abs(current).max()))
+        super().write(current)
+
+
+@pytest.fixture(scope="module")
+def bundle(tmp_path_factory):
+    return B.load_bundle(B.export_bundle(tmp_path_factory.mktemp("b") / "bundle", config.thesis_controller()))
+
+
+def _run(bundle, fault: str, tmp_path):
+    controller = RuntimeController(bundle)
+    hardware = Faulty(controller.robot, fault)
+    hardware.open()
+    log = TickLog(tmp_path / "run.log", {})
+    result = run_loop(hardware, controller, 600, paced=False, log=log)
+    log.close()
+    _, records = read_log(tmp_path / "run.log")
+    return result, hardware, records, read_events(tmp_path / "run.log")
+
+
+@pytest.mark.parametrize(
+    ("fault", "bit", "cause", "ticks_to_trip"),
+    [
+        ("nan", Fault.NONFINITE_SENSOR, "gyro element 1 is nan", 0),
+        ("cable", Fault.CABLE_BREAK, "leg2_theta2: spring deflection", None),
+        ("stale", Fault.STALE_SENSOR, "watchdog: no fresh sensor frame for 7 ticks", 6),
+        ("estop", Fault.ESTOP, "E-stop pressed", 0),
+    ],
+)
+def test_sensor_fault_ends_in_the_safe_state_with_its_cause(
+    bundle, tmp_path, fault, bit, cause, ticks_to_trip
+):
+    result, hardware, rec, events = _run(bundle, fault, tmp_path)
+    assert result.end == "fault" and result.faults == bit
+    assert [e["kind"] for e in events] == [bit.name] and cause in events[0]["cause"]
+    trip = events[0]["tick"]
+    if ticks_to_trip is not None:
+        assert trip == FAULT_TICK + ticks_to_trip
+    assert FAULT_TICK <= trip < FAULT_TICK + 20
+    assert (rec["stage"][:trip] == Stage.SAFE).sum() == 0 and (rec["stage"][trip:] == Stage.SAFE).all()
+    assert np.abs(rec["command"][trip:]).max() == 0.0 and np.abs(rec["command"][:trip]).max() > 0.5
+    assert all(not enabled for enabled, _ in hardware.enabled_log[trip:])  # drives off
+    assert (rec["faults"][trip:] == bit).all() and len(rec) == trip + 1 + int(
+        0.1 / bundle.controller.controller.robot.sim.ctrl_dt
+    )
+
+
+def test_encoder_mismatch_at_start_never_enables_the_drives(bundle, tmp_path):
+    result, hardware, rec, events = _run(bundle, "mismatch", tmp_path)
+    assert result.faults == Fault.ENCODER_MISMATCH
+    assert (
+        events[0]["tick"] == 0
+        and "leg2_theta2: motor and joint encoders differ by 0.19" in events[0]["cause"]
+    )
+    assert not any(enabled for enabled, _ in hardware.enabled_log) and not rec["command"].any()
+
+
+def _supervisor(events):
+    ctrl = config.thesis_controller().controller
+    return Supervisor(SafetyLimits(), ctrl.robot, ctrl.robot.sim.ctrl_dt, events.append), ctrl.robot
+
+
+def _home(robot):
+    q = np.tile(robot.home_dynamic_angles(), 6)
+    return kinematics.kinematic_angles(q.reshape(6, 3)).reshape(-1), q
+
+
+def test_joint_limit_and_tilt_trip_with_the_joint_and_axis_named():
+    events = []
+    sup, robot = _supervisor(events)
+    joint, motor = _home(robot)
+    sup.check_sensors(0, 0.0, True, False, joint, motor, np.zeros(3), np.zeros(2))
+    assert not sup.tripped
+    joint = joint.copy()
+    joint[7] = robot.joint_upper[1] + 0.01
+    motor = kinematics.dynamic_angles(joint.reshape(6, 3)).reshape(-1)  # springs relaxed
+    sup.check_sensors(1, 0.004, True, False, joint, motor, np.zeros(3), np.array([0.0, -0.6]))
+    assert sup.faults == Fault.JOINT_LIMIT | Fault.TILT
+    assert "leg3_theta2" in events[0].cause and "outside its safety range" in events[0].cause
+    assert events[1].cause.startswith("pitch 0.600 rad")
+
+
+def test_current_clamp_is_flagged_and_reported_once_per_onset():
+    events = []
+    sup, robot = _supervisor(events)
+    out = np.zeros(18)
+    ask = np.zeros(18)
+    ask[5] = 7.0
+    assert sup.limit_command(0, 0.0, ask, out) and out[5] == robot.actuator.current_limit
+    assert sup.limit_command(1, 0.004, ask, out) and len(events) == 1
+    assert not sup.limit_command(2, 0.008, np.zeros(18), out)
+    assert sup.limit_command(3, 0.012, -ask, out) and out[5] == -robot.actuator.current_limit
+    assert [e.kind for e in events] == ["clamp", "clamp"] and "leg2_motor3 asked 7.000 A" in events[0].cause
+    assert not sup.tripped
+
+
+def test_nonfinite_command_trips_and_sends_zero():
+    events = []
+    sup, _ = _supervisor(events)
+    out = np.ones(18)
+    bad = np.zeros(18)
+    bad[0] = np.inf
+    sup.limit_command(0, 0.0, bad, out)
+    assert sup.faults == Fault.NONFINITE_COMMAND and not out.any() and "leg1_motor1" in events[0].cause
+
+
+def test_sigint_is_an_e_stop_with_a_summary(tmp_path):
+    """``hexapod run`` (paced, real time) stopped by SIGINT: E-stop fault, drives off, summary, exit 3."""
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    B.export_bundle(tmp_path / "b", config.thesis_controller())
+    cmd = [sys.executable, "-m", "hexapod_mjx.cli", "run", "--bundle", str(tmp_path / "b"), "--seconds", "60"]
+    proc = subprocess.Popen(
+        [*cmd, "--log", str(tmp_path / "run.log")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    deadline = time.monotonic() + 60
+    while "stage TO_HOME" not in (line := proc.stderr.readline()) and time.monotonic() < deadline:
+        assert line, "hexapod run ended early"
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 3
+    summary = json.loads(out)
+    assert summary["faults"] == ["ESTOP"] and summary["safety_events"][0]["cause"] == "E-stop: signal SIGINT"
+    assert "safety ESTOP" in err and summary["end"] == "fault"
+    _, rec = read_log(tmp_path / "run.log")
+    trip = summary["safety_events"][0]["tick"]
+    assert (rec["stage"][trip:] == Stage.SAFE).all() and not rec["command"][trip:].any()
