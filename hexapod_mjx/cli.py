@@ -19,6 +19,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from hexapod_mjx.eval import commands as eval_commands
 from hexapod_mjx.params import HexapodParams
 from hexapod_mjx.runtime import commands as runtime_commands
 
@@ -325,6 +326,12 @@ COMMANDS: list[Command] = [
         "walk a batch of robots with the thesis controller, print metrics",
         _add_walk_arguments,
         _run_walk,
+    ),
+    Command(
+        "eval",
+        "run the evaluation battery on controllers and write an HTML/Markdown/JSON report",
+        eval_commands.add_eval_arguments,
+        eval_commands.run_eval,
     ),
     Command(
         "export",

@@ -1,0 +1,474 @@
+"""The evaluation battery: fixed scenarios on held-out seeds, the same for every controller.
+
+Scenarios (`scenarios`): flat walking at several commanded speeds up to the fastest the thesis
+controller walks without falling, the six leg directions (thesis 5.1), turning in place, a
+mid-walk change of walking direction, pushes on the torso at random gait phases, a 1 kg
+off-centre payload (the battery the thesis's 9.48 kg excludes, ch. 3), parameter shifts the
+controller was not told about (spring stiffness k_s +-20 %, friction 0.4 and 1.0, actuation delay
+0 and 15 ms against the nominal 9 ms of 7.1.1), rough height field and steps, and MJX against C
+MuJoCo (sim-to-sim, `hexapod_mjx.eval.sim2sim`).
+
+Every scenario that shares a model runs in one batch, one compiled program
+(`eval.walk.walk_rollouts` with per-robot `PhysicsVariation` and per-tick pushes): one program
+for the flat floor and one per terrain. Each robot starts from its own random pose (heading,
+joints, `walk.initial_poses`) and draws its own sensor noise; the robots of a scenario are its
+seeds, and every metric (`scenario_metrics`) is reported as mean, std and n over them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hexapod_mjx import constants as C
+from hexapod_mjx.controllers import walking
+from hexapod_mjx.envs.task import TaskParams, fallen
+from hexapod_mjx.eval import metrics as M
+from hexapod_mjx.eval.walk import Segment, WalkSeries, command_schedule, initial_poses, walk_rollouts
+from hexapod_mjx.params import TerrainParams
+from hexapod_mjx.sim import HexapodSim, PhysicsVariation, roll_pitch_from_quat, yaw_from_quat
+
+SEED = 8000  # held out: tests, tuning and training draw from other seeds
+NOMINAL_SPEED = 0.12  # m/s, the thesis controller's default command (controllers.config)
+# m/s. 0.55 is the fastest command the thesis controller walked with no fall in a sweep (4 robots
+# x 8 s each, 2026-12-13): it reaches about 0.47 m/s at the current limit; 0.65 walked with 0.27
+# rad of pitch and 0.75 fell.
+SPEEDS = (0.05, 0.12, 0.25, 0.4, 0.55)
+DIRECTION_SPEED = 0.1  # m/s along each leg direction
+TURN_RATE = 0.3  # rad/s, in place
+# N on the torso for PUSH_SECONDS: 6 N s, about 0.6 m/s to a 9.5 kg robot; in the same sweep 40
+# and 60 N left every robot standing (largest tilt 0.05 and 0.06 rad), 80 N toppled one of four.
+PUSH_FORCE = 60.0
+PUSH_SECONDS = 0.1
+PUSH_PERIOD = 3.0  # s between pushes; each falls at a random gait phase
+PAYLOAD_MASS = 1.0  # kg, the battery (ch. 3)
+PAYLOAD_OFFSET = (0.06, 0.04, 0.0)  # m from the torso's centre of mass, torso frame: off-centre
+TERRAINS = {
+    "rough": TerrainParams(kind="heightfield", roughness=0.03, size=3.0),
+    "steps": TerrainParams(kind="steps", roughness=0.02, size=3.0),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    """One test condition: a command schedule on a floor, with optional physics changes.
+
+    Attributes:
+      name: key in the reports. what: one line for the reader.
+      segments: the command schedule (`eval.walk.Segment`).
+      terrain: ``flat`` or a key of `TERRAINS` (each terrain is one more compiled program).
+      spring_scale: multiplies every SEA spring stiffness k_s.
+      friction: foot-floor sliding friction (None: the model's).
+      delay: actuation delay in s (None: the model's 9 ms).
+      payload: carries `PAYLOAD_MASS` at `PAYLOAD_OFFSET` (the controller is not told).
+      push_force: N, horizontal pushes of `PUSH_SECONDS` every `PUSH_PERIOD` (0: none).
+      noise: IMU noise on (False: noise-free sensors, the sim-to-sim twin).
+      feedforward: the joint controllers' feedforward (7.1.3) on; off is the thesis's
+        feedback-only comparison (0.033 vs 0.010 rad, Fig. 7.5) and one more compiled program.
+    """
+
+    name: str
+    what: str
+    segments: tuple[Segment, ...]
+    terrain: str = "flat"
+    spring_scale: float = 1.0
+    friction: float | None = None
+    delay: float | None = None
+    payload: bool = False
+    push_force: float = 0.0
+    noise: bool = True
+    feedforward: bool = True
+
+    @property
+    def group(self) -> str:
+        """Scenarios of one group share a model and a controller: one batch, one program."""
+        return self.terrain if self.feedforward else f"{self.terrain}_no_feedforward"
+
+
+@dataclasses.dataclass(frozen=True)
+class BatterySize:
+    """How much of the battery runs: robots (seeds) per scenario, seconds per walk, the terrain
+    scenarios or not, and how many of the twin's robots also walk in C MuJoCo (NumPy controller,
+    one robot at a time, about 2 s of compute per simulated second)."""
+
+    robots: int
+    seconds: float
+    terrain: bool
+    sim_to_sim_robots: int
+
+
+FULL = BatterySize(robots=8, seconds=10.0, terrain=True, sim_to_sim_robots=2)
+QUICK = BatterySize(robots=2, seconds=4.0, terrain=False, sim_to_sim_robots=1)
+
+
+def _walk(v: float, heading: float = 0.0, yaw_rate: float = 0.0) -> tuple[Segment, ...]:
+    return (Segment(0.0, vx=v * np.cos(heading), vy=v * np.sin(heading), yaw_rate=yaw_rate),)
+
+
+def scenarios(size: BatterySize) -> list[Scenario]:
+    """The battery's scenarios (terrain ones only when ``size.terrain``)."""
+    nominal = _walk(NOMINAL_SPEED)
+    out = [
+        Scenario(f"speed_{v:.2f}", f"flat, forward at {v:.2f} m/s", _walk(v))
+        for v in SPEEDS
+        if v != NOMINAL_SPEED
+    ]
+    out.insert(1, Scenario("nominal", f"flat, forward at {NOMINAL_SPEED} m/s (the thesis command)", nominal))
+    out += [
+        Scenario(
+            f"direction_{k + 1}",
+            f"flat, {DIRECTION_SPEED} m/s towards leg {k + 1} ({np.degrees(a):.0f} deg)",
+            _walk(DIRECTION_SPEED, a),
+        )
+        for k, a in enumerate(C.LEG_ANGLES)
+    ]
+    half = size.seconds / 2
+    out += [
+        Scenario(
+            "turn_in_place", f"flat, turning in place at {TURN_RATE} rad/s", _walk(0.0, yaw_rate=TURN_RATE)
+        ),
+        Scenario(
+            "heading_change",
+            f"flat, {NOMINAL_SPEED} m/s forward, then sideways (+90 deg) from {half:g} s",
+            (Segment(0.0, vx=NOMINAL_SPEED), Segment(half, vy=NOMINAL_SPEED)),
+        ),
+        Scenario(
+            "push",
+            f"flat, {NOMINAL_SPEED} m/s, {PUSH_FORCE:g} N x {PUSH_SECONDS:g} s pushes in random "
+            f"directions at random gait phases, every {PUSH_PERIOD:g} s",
+            nominal,
+            push_force=PUSH_FORCE,
+        ),
+        Scenario(
+            "payload",
+            f"flat, {NOMINAL_SPEED} m/s carrying {PAYLOAD_MASS:g} kg {PAYLOAD_OFFSET[0] * 100:g} cm forward, "
+            f"{PAYLOAD_OFFSET[1] * 100:g} cm left of centre (controller not told)",
+            nominal,
+            payload=True,
+        ),
+        Scenario("springs_-20%", "flat, nominal command, every k_s x 0.8", nominal, spring_scale=0.8),
+        Scenario("springs_+20%", "flat, nominal command, every k_s x 1.2", nominal, spring_scale=1.2),
+        Scenario("friction_0.4", "flat, nominal command, friction 0.4 (model 0.8)", nominal, friction=0.4),
+        Scenario("friction_1.0", "flat, nominal command, friction 1.0", nominal, friction=1.0),
+        Scenario("delay_0ms", "flat, nominal command, no actuation delay (model 9 ms)", nominal, delay=0.0),
+        Scenario("delay_15ms", "flat, nominal command, 15 ms actuation delay", nominal, delay=0.015),
+        Scenario(
+            "sim_to_sim_mjx", "flat, nominal command, noise-free sensors: the MJX twin", nominal, noise=False
+        ),
+    ]
+    if size.terrain:
+        out += [
+            Scenario(
+                "no_feedforward",
+                "flat, nominal command, joint feedforward off (feedback only, thesis Fig. 7.5)",
+                nominal,
+                feedforward=False,
+            ),
+            Scenario(
+                "rough", "rough height field, 3 cm peak to peak, nominal command", nominal, terrain="rough"
+            ),
+            Scenario(
+                "steps", "blocks of random height up to 2 cm, nominal command", nominal, terrain="steps"
+            ),
+        ]
+    return out
+
+
+# --- physics of a scenario -----------------------------------------------------------------------
+def scenario_variation(sim: HexapodSim, scenario: Scenario) -> PhysicsVariation:
+    """One robot's physics under the scenario (unbatched), from the model's nominal values.
+
+    The payload is a point mass added to the torso: mass m + m_p, centre of mass moved to the
+    mass-weighted mean, principal inertia grown by the parallel-axis terms about the new centre
+    (products of inertia neglected).
+    """
+    v = sim.nominal_variation()
+    t = sim.torso_id
+    if scenario.spring_scale != 1.0:
+        v = v.replace(tendon_stiffness=v.tendon_stiffness * scenario.spring_scale)
+    if scenario.friction is not None:
+        v = v.replace(pair_friction=v.pair_friction.at[:, :2].set(scenario.friction))
+    if scenario.delay is not None:
+        if not 0.0 <= scenario.delay <= sim.params.actuator.max_delay:
+            raise ValueError(
+                f"Scenario {scenario.name!r}: delay = {scenario.delay} s; allowed range: 0 to "
+                f"ActuatorParams.max_delay = {sim.params.actuator.max_delay} s"
+            )
+        v = v.replace(delay=jnp.asarray(scenario.delay, v.delay.dtype))
+    if not scenario.noise:
+        v = v.replace(noise_scale=jnp.zeros_like(v.noise_scale))
+    if scenario.payload:
+        m0, mp = v.body_mass[t], PAYLOAD_MASS
+        offset = jnp.asarray(PAYLOAD_OFFSET, v.body_ipos.dtype)
+        com = v.body_ipos[t] + mp / (m0 + mp) * offset
+        d0, dp = com - v.body_ipos[t], v.body_ipos[t] + offset - com  # old centre and payload from new
+        parallel = m0 * (jnp.sum(d0**2) - d0**2) + mp * (jnp.sum(dp**2) - dp**2)
+        v = v.replace(
+            body_mass=v.body_mass.at[t].add(mp),
+            body_ipos=v.body_ipos.at[t].set(com),
+            body_inertia=v.body_inertia.at[t].add(parallel),
+        )
+    return v
+
+
+def push_forces(
+    scenario: Scenario, ticks: int, robots: int, dt: float, cycle_time: float, seed: int
+) -> np.ndarray:
+    """Horizontal pushes (ticks, robots, 3) N: every `PUSH_PERIOD` s from 2 s on, each robot is
+    pushed for `PUSH_SECONDS` in a random direction at a random time within one gait cycle, so
+    the pushes meet the gait at random phases. Zeros without ``push_force``."""
+    force = np.zeros((ticks, robots, 3), np.float32)
+    if scenario.push_force <= 0:
+        return force
+    rng = np.random.default_rng(seed)
+    length = int(round(PUSH_SECONDS / dt))
+    for start in np.arange(2.0, ticks * dt - 1.5, PUSH_PERIOD):
+        for r in range(robots):
+            t0 = int(round((start + rng.uniform(0.0, cycle_time)) / dt))
+            angle = rng.uniform(-np.pi, np.pi)
+            force[t0 : t0 + length, r, :2] = scenario.push_force * np.array([np.cos(angle), np.sin(angle)])
+    return force
+
+
+# --- metrics -------------------------------------------------------------------------------------
+METRIC_UNITS = {
+    "survival": "fraction of robots that did not fall",
+    "speed_mps": "m/s, straight-line distance after the first cycle over time",
+    "speed_body_lengths_per_s": "body lengths (0.30 m) per second",
+    "froude": "v^2 / (g h), h the 0.295 m hip height",
+    "velocity_tracking_rms_mps": "m/s, body-frame velocity vs command, one-cycle averages",
+    "yaw_rate_tracking_rms_radps": "rad/s, yaw rate vs command, one-cycle averages",
+    "power_mechanical_w": "W, sum |tau phi'| over the 18 motors",
+    "power_electrical_w": "W, sum max(0, R I^2 + k_t n phi' I)",
+    "cot_mechanical": "P_mech / (m g v)",
+    "cot_electrical": "P_el / (m g v), I^2 R losses included",
+    "roll_rms_rad": "rad",
+    "pitch_rms_rad": "rad",
+    "roll_max_abs_rad": "rad",
+    "pitch_max_abs_rad": "rad",
+    "height_variance_m2": "m^2, torso height over time",
+    "swing_tracking_error_rad": "rad, mean |q_ref - q| of swing legs, joints 1-3",
+    "swing_tracking_error_j1_rad": "rad, joint 1",
+    "swing_tracking_error_j2_rad": "rad, joint 2",
+    "swing_tracking_error_j3_rad": "rad, joint 3 (dynamic angle)",
+    "foot_slip_mps": "m/s, mean horizontal foot speed on the ground",
+    "stability_margin_min_m": "m, smallest static stability margin (negative: outside)",
+    "stability_margin_mean_m": "m, mean static stability margin",
+    "statically_stable_fraction": "fraction of time the margin is positive",
+    "peak_current_fraction": "largest |I| / current limit (5 A)",
+    "peak_spring_deflection_fraction": "largest |q - phi| / 0.2 rad deflection limit",
+    "saturated_fraction": "fraction of ticks with a current limit active",
+}
+
+
+def pose_metrics(
+    ctrl: walking.WalkingController, base: np.ndarray, command: np.ndarray, skip: int
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The metrics that need only the torso pose (ticks, robots, 7): (fallen per robot, {survival,
+    speed and its body-length and Froude forms, velocity and yaw-rate tracking, tilt, height
+    variance}) after `skip` ticks; command (ticks, 3) is the commanded (vx, vy, yaw_rate)."""
+    robot = ctrl.robot
+    dt = robot.sim.ctrl_dt
+    cycle = int(round(ctrl.gait.cycle_time / dt))
+    roll_pitch = roll_pitch_from_quat(base[..., 3:7], xp=np)
+    down = fallen(base[..., 2], roll_pitch, robot.pose.standing_height, TaskParams(), xp=np).any(axis=0)
+    s = slice(skip, None)
+    xy = base[s, :, :2]
+    yaw = np.unwrap(yaw_from_quat(base[s, :, 3:7], xp=np), axis=0)
+    speed = M.average_speed(xy, dt)
+    window = min(cycle, xy.shape[0] - 1)  # one gait cycle: the stride's own sway is no error
+    v_body = M.moving_average(M.body_velocity(xy, yaw, dt), window)
+    v_cmd = M.moving_average(command[s][1:, None, :2], window)
+    yaw_rate = M.moving_average(np.diff(yaw, axis=0) / dt, window)
+    yaw_cmd = M.moving_average(command[s][1:, None, 2], window)
+    tilt = M.tilt_statistics(roll_pitch[s])
+    return down, {
+        "survival": (~down).astype(float),
+        "speed_mps": speed,
+        "speed_body_lengths_per_s": M.body_lengths_per_second(speed, 2 * robot.body.radius),
+        "froude": M.froude_number(speed, robot.pose.standing_height),
+        "velocity_tracking_rms_mps": M.tracking_rms(v_body, v_cmd),
+        "yaw_rate_tracking_rms_radps": M.tracking_rms(yaw_rate, yaw_cmd),
+        "roll_rms_rad": tilt["roll_rms"],
+        "pitch_rms_rad": tilt["pitch_rms"],
+        "roll_max_abs_rad": tilt["roll_max_abs"],
+        "pitch_max_abs_rad": tilt["pitch_max_abs"],
+        "height_variance_m2": base[s, :, 2].var(axis=0),
+    }
+
+
+def only_standing(values: dict[str, np.ndarray], ok: np.ndarray) -> dict[str, np.ndarray]:
+    """Survival as it is, every other metric NaN for the robots that fell (not ``ok``): the
+    summaries are over the robots that walked on."""
+    survival = values["survival"] * ok
+    return {k: (survival if k == "survival" else np.where(ok, v, np.nan)) for k, v in values.items()}
+
+
+def scenario_metrics(
+    ctrl: walking.WalkingController, series: WalkSeries, command: np.ndarray, mass: np.ndarray
+) -> dict[str, np.ndarray]:
+    """The battery's metrics, one value per robot, from one scenario's series.
+
+    Args:
+      ctrl: the controller (its robot, gait cycle). series: NumPy `WalkSeries` (ticks, robots).
+      command: (ticks, 3) commanded (vx, vy, yaw_rate). mass: (robots,) each robot's true mass.
+
+    Returns:
+      {metric: (robots,)} keyed as `METRIC_UNITS`. The first gait cycle is skipped. A robot that
+      fell (`envs.task.fallen` at any tick) or whose physics diverged has survival 0 and NaN for
+      every other metric (`only_standing`).
+    """
+    robot = ctrl.robot
+    dt = robot.sim.ctrl_dt
+    skip = int(round(ctrl.gait.cycle_time / dt))
+    down, pose = pose_metrics(ctrl, series.base, command, skip)
+    ok = ~(down | series.diverged.any(axis=0))
+    s = slice(skip, None)
+    speed = pose["speed_mps"]
+    act = robot.actuator
+    p_mech = M.mechanical_power(series.motor_torque[s], series.motor_velocity[s]).mean(axis=0)
+    p_el = M.electrical_power(series.motor_current[s], series.motor_velocity[s], act).mean(axis=0)
+    swing = M.swing_tracking_error(series.joint_error[s], series.stance_weight[s])
+    every = slice(skip, None, 5)  # the support polygon every 20 ms
+    margin = M.static_stability_margin(
+        series.com[every, :, :2], series.feet[every, :, :, :2], series.foot_contact[every]
+    )
+    out = {
+        **pose,
+        "power_mechanical_w": p_mech,
+        "power_electrical_w": p_el,
+        "cot_mechanical": M.cost_of_transport(p_mech, mass, speed),
+        "cot_electrical": M.cost_of_transport(p_el, mass, speed),
+        "swing_tracking_error_rad": swing.mean(axis=-1),
+        **{f"swing_tracking_error_j{j + 1}_rad": swing[:, j] for j in range(3)},
+        "foot_slip_mps": M.foot_slip_speed(series.feet[s, :, :, :2], series.foot_contact[s], dt),
+        "stability_margin_min_m": np.where(np.isnan(margin), np.inf, margin).min(axis=0),
+        "stability_margin_mean_m": np.nanmean(margin, axis=0),
+        "statically_stable_fraction": np.mean(margin > 0, axis=0),
+        "peak_current_fraction": M.peak_fraction(series.motor_current[s], act.current_limit),
+        "peak_spring_deflection_fraction": M.peak_fraction(
+            series.spring_deflection[s], TaskParams().spring_deflection_limit
+        ),
+        "saturated_fraction": series.saturated[s].any(axis=-1).mean(axis=0),
+    }
+    return only_standing({k: out[k] for k in METRIC_UNITS}, ok)
+
+
+# --- running -------------------------------------------------------------------------------------
+class ScenarioResult(NamedTuple):
+    """What the report needs of one scenario: the summaries, and its series and pushes (ticks,
+    robots, 3) when kept for plots (`KEEP_SERIES`)."""
+
+    scenario: Scenario
+    summary: dict[str, dict[str, float | int]]
+    series: WalkSeries | None
+    force: np.ndarray | None = None
+
+
+KEEP_SERIES = ("nominal", "push", "heading_change", "sim_to_sim_mjx")
+
+
+def run_group(
+    ctrl: walking.WalkingController,
+    group: list[Scenario],
+    size: BatterySize,
+    seed: int,
+    log: Callable[[str], None] = lambda _: None,
+) -> dict[str, ScenarioResult]:
+    """Runs scenarios that share one floor in one batch (one compiled program)."""
+    terrain, name = group[0].terrain, group[0].group
+    if any(s.group != name for s in group):
+        raise ValueError("run_group: every scenario of a group must share its terrain and controller")
+    robot = ctrl.robot if terrain == "flat" else ctrl.robot.replace(terrain=TERRAINS[terrain])
+    joint = dataclasses.replace(ctrl.joint, feedforward=ctrl.joint.feedforward and group[0].feedforward)
+    ctrl = dataclasses.replace(ctrl, robot=robot, joint=joint)
+    sim = HexapodSim(robot)
+    n, dt = size.robots, robot.sim.ctrl_dt
+    ticks = int(round(size.seconds / dt))
+    per_robot = [scenario_variation(sim, s) for s in group for _ in range(n)]
+    variation = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *per_robot)
+    force = np.concatenate(
+        [push_forces(s, ticks, n, dt, ctrl.gait.cycle_time, seed + i) for i, s in enumerate(group)], axis=1
+    )
+    start = time.perf_counter()
+    _, series = walk_rollouts(
+        ctrl,
+        [list(s.segments) for s in group],
+        size.seconds,
+        n,
+        seed,
+        sim,
+        variation=variation,
+        force=force if force.any() else None,
+    )
+    log(
+        f"{name}: {len(group)} scenarios x {n} robots x {size.seconds:g} s "
+        f"in {time.perf_counter() - start:.1f} s"
+    )
+    mass = np.asarray(variation.body_mass).sum(axis=-1)
+    out = {}
+    for i, s in enumerate(group):
+        part = jax.tree_util.tree_map(lambda x, i=i: x[:, i * n : (i + 1) * n], series)
+        command = np.asarray(command_schedule(ctrl, list(s.segments), ticks).velocity)
+        values = scenario_metrics(ctrl, part, command, mass[i * n : (i + 1) * n])
+        summary = {k: M.summarize(v) for k, v in values.items()}
+        keep = s.name in KEEP_SERIES
+        forces = force[:, i * n : (i + 1) * n] if keep else None
+        out[s.name] = ScenarioResult(s, summary, part if keep else None, forces)
+    return out
+
+
+def twin_poses(sim: HexapodSim, group: list[Scenario], size: BatterySize, seed: int) -> np.ndarray:
+    """The start poses of the sim-to-sim twin's robots in the flat batch (robots, nq)."""
+    index = [s.name for s in group].index("sim_to_sim_mjx")
+    poses = np.asarray(initial_poses(sim, size.robots * len(group), seed))
+    return poses[index * size.robots : (index + 1) * size.robots]
+
+
+def run_battery(
+    ctrl: walking.WalkingController,
+    size: BatterySize,
+    seed: int = SEED,
+    log: Callable[[str], None] = lambda _: None,
+) -> tuple[dict[str, ScenarioResult], dict[str, Any]]:
+    """Every scenario of `scenarios(size)` for one controller, grouped by floor, plus the C
+    MuJoCo sim-to-sim walk; returns {scenario: result} and the timings (s) of each part."""
+    from hexapod_mjx.eval import sim2sim
+
+    timings: dict[str, Any] = {}
+    groups: dict[str, list[Scenario]] = {}
+    for s in scenarios(size):
+        groups.setdefault(s.group, []).append(s)
+    results: dict[str, ScenarioResult] = {}
+    for name, group in groups.items():
+        start = time.perf_counter()
+        results.update(run_group(ctrl, group, size, seed, log))
+        timings[f"group_{name}_s"] = time.perf_counter() - start
+    start = time.perf_counter()
+    flat = groups["flat"]
+    twin = next(s for s in flat if s.name == "sim_to_sim_mjx").segments
+    poses = twin_poses(HexapodSim(ctrl.robot), flat, size, seed)[: size.sim_to_sim_robots]
+    series = sim2sim.c_mujoco_walk(ctrl, list(twin), size.seconds, poses)
+    ticks = series.base.shape[0]
+    command = np.asarray(command_schedule(ctrl, list(twin), ticks).velocity)
+    mass = np.full(len(poses), ctrl.robot.total_mass)
+    values = scenario_metrics(ctrl, series, command, mass)
+    c_scenario = Scenario(
+        "sim_to_sim_c",
+        "flat, nominal command, noise-free sensors: C MuJoCo and the NumPy controller from the "
+        "MJX twin's start poses",
+        twin,
+        noise=False,
+    )
+    results["sim_to_sim_c"] = ScenarioResult(
+        c_scenario, {k: M.summarize(v) for k, v in values.items()}, series
+    )
+    timings["sim_to_sim_c_s"] = time.perf_counter() - start
+    log(f"sim-to-sim: C MuJoCo {len(poses)} robots x {size.seconds:g} s in {timings['sim_to_sim_c_s']:.1f} s")
+    return results, timings

@@ -1,0 +1,124 @@
+"""Which controllers the battery evaluates, and running it for each (``hexapod eval``).
+
+Controller names (`commands.CONTROLLERS`, checked by `commands.controllers_arg`):
+
+* ``default``: the thesis's controller with its default parameters (`config.thesis_controller`);
+* ``tuned``: the tuned gait shipped in ``checkpoints/tuned_gait.json`` (`config.default_controller`);
+  skipped with a note while that file does not exist;
+* ``residual``: a trained residual policy on top of the thesis controller; skipped with a note
+  while none is available;
+* ``runtime``: the exported NumPy runtime (`eval.runtime_eval`: the runtime's default controller
+  exported as a bundle and run by its loop on C MuJoCo), the nominal walk with the pose metrics;
+  skipped with a note when `hexapod_mjx.runtime` does not import;
+* a path ending in ``.json``: any controller file (`config.load_controller`).
+
+A controller that is not available is never replaced by another: it is listed with its reason.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+from hexapod_mjx.controllers import config, walking
+from hexapod_mjx.eval import battery
+
+
+class Evaluation(NamedTuple):
+    """Everything the report shows: per evaluated controller its parameters and scenario
+    results, the skipped controllers with their reasons, the battery size, seed and timings."""
+
+    controllers: dict[str, walking.WalkingController]
+    results: dict[str, dict[str, battery.ScenarioResult]]
+    skipped: dict[str, str]
+    size: battery.BatterySize
+    seed: int
+    timings: dict[str, Any]
+
+
+def resolve_controller(name: str) -> tuple[walking.WalkingController | None, str]:
+    """(controller, note) for a name of `CONTROLLERS` or a controller file; (None, reason) when
+    it is not available."""
+    if name == "default":
+        return config.thesis_controller().controller, "the thesis controller, default parameters"
+    if name == "tuned":
+        try:
+            loaded = config.default_controller()
+        except FileNotFoundError:
+            return None, (
+                f"skipped: checkpoints/{config.DEFAULT_FILE} does not exist yet "
+                "(no tuned gait has been shipped)"
+            )
+        return (
+            loaded.controller,
+            f"checkpoints/{config.DEFAULT_FILE} ({loaded.metadata.get('name', 'tuned gait')})",
+        )
+    if name == "residual":
+        return (
+            None,
+            "skipped: no trained residual policy is available (residual training has not produced one)",
+        )
+    if name == "runtime":
+        from hexapod_mjx.eval import runtime_eval
+
+        missing = runtime_eval.runtime_available()
+        if missing:
+            return None, f"skipped: {missing}"
+        return _runtime_controller_file().controller, (
+            "the exported NumPy runtime (a bundle of the runtime's default controller) on C MuJoCo "
+            "through hexapod_mjx.runtime's export, loader, controller and loop: nominal walk, pose metrics"
+        )
+    return config.load_controller(name).controller, f"controller file {name}"
+
+
+def evaluate(
+    names: list[str],
+    size: battery.BatterySize,
+    seed: int = battery.SEED,
+    log: Callable[[str], None] = lambda _: None,
+) -> Evaluation:
+    """Runs the battery for every available controller of `names`, in order."""
+    controllers: dict[str, walking.WalkingController] = {}
+    results: dict[str, dict[str, battery.ScenarioResult]] = {}
+    skipped: dict[str, str] = {}
+    timings: dict[str, Any] = {}
+    for name in names:
+        ctrl, note = resolve_controller(name)
+        if ctrl is None:
+            skipped[name] = note
+            log(f"{name}: {note}")
+            continue
+        log(f"{name}: {note}")
+        start = time.perf_counter()
+        if name == "runtime":
+            results[name], parts = _run_runtime(size, seed, log)
+        else:
+            results[name], parts = battery.run_battery(ctrl, size, seed, log)
+        timings[name] = {**parts, "total_s": time.perf_counter() - start}
+        controllers[name] = ctrl
+    return Evaluation(controllers, results, skipped, size, seed, timings)
+
+
+def _runtime_controller_file() -> config.ControllerFile:
+    from hexapod_mjx.runtime.commands import default_controller_file
+
+    return default_controller_file()
+
+
+def _run_runtime(
+    size: battery.BatterySize, seed: int, log: Callable[[str], None]
+) -> tuple[dict[str, battery.ScenarioResult], dict[str, Any]]:
+    """The runtime's nominal walk: `size.sim_to_sim_robots` robots (one process, C MuJoCo)."""
+    from hexapod_mjx.eval import metrics, runtime_eval
+
+    start = time.perf_counter()
+    controller = _runtime_controller_file()
+    values = runtime_eval.runtime_nominal_walk(controller, size.seconds, size.sim_to_sim_robots, seed)
+    scenario = next(s for s in battery.scenarios(size) if s.name == "nominal")
+    scenario = dataclasses.replace(scenario, what=f"{scenario.what}, run by the exported runtime on C MuJoCo")
+    summary = {k: metrics.summarize(v) for k, v in values.items()}
+    elapsed = time.perf_counter() - start
+    log(f"runtime: {size.sim_to_sim_robots} robots x {size.seconds:g} s (after bring-up) in {elapsed:.1f} s")
+    return {"nominal": battery.ScenarioResult(scenario, summary, None)}, {"runtime_s": elapsed}

@@ -1,0 +1,448 @@
+"""The evaluation report: one self-contained HTML page, a Markdown summary and the metrics JSON.
+
+`write_report(evaluation, out_dir)` writes into `out_dir`:
+
+* ``report.html``: every table and figure, images embedded as base64 (readable offline, one file);
+* ``report.md``: the same tables with the figures as files next to it;
+* ``metrics.json``: controller -> scenario -> metric -> {mean, std, n};
+* ``run.json``: what ran (battery size, seed, scenarios, controllers and skip reasons, metric
+  units, timings, package versions);
+* the figures (PNG) and ``walk.gif``: the nominal walk rendered offscreen (`eval.render`).
+
+The comparison table (`reference_rows`) puts the thesis's reported figures (roll and pitch within
+0.05 rad while walking, Figs. 7.7-7.8; joint tracking 0.033 rad feedback only and 0.010 rad with
+feedforward, Fig. 7.5; the 0.75 m/s actuator-limited top speed and the Froude walk-run transition,
+ch. 3) and anchor figures of other robots (RHex 0.55 m/s, about one body length per second;
+statically walking hexapods 0.1-0.22 body lengths per second; cost of transport of the MIT
+Cheetah 0.5, iSprawl 1.7, BigDog 15) beside ours.
+"""
+
+from __future__ import annotations
+
+import base64
+import dataclasses
+import html
+import json
+import math
+import pathlib
+from collections.abc import Callable
+from typing import Any
+
+from hexapod_mjx.eval import battery, plots
+from hexapod_mjx.eval.evaluate import Evaluation
+
+KEY_METRICS = (
+    "survival",
+    "speed_mps",
+    "velocity_tracking_rms_mps",
+    "yaw_rate_tracking_rms_radps",
+    "roll_max_abs_rad",
+    "pitch_max_abs_rad",
+    "cot_electrical",
+    "swing_tracking_error_rad",
+    "stability_margin_mean_m",
+    "foot_slip_mps",
+    "peak_current_fraction",
+)
+
+Summary = dict[str, dict[str, dict[str, float | int]]]  # scenario -> metric -> {mean, std, n}
+
+
+def fmt(stat: dict[str, float | int] | None) -> str:
+    """ "mean ± std", three and two significant digits; "n/a" without values."""
+    if stat is None or stat["n"] == 0 or not math.isfinite(stat["mean"]):
+        return "n/a"
+    return f"{stat['mean']:.3g} ± {stat['std']:.2g}"
+
+
+def summaries(evaluation: Evaluation) -> dict[str, Summary]:
+    """controller -> scenario -> metric -> {mean, std, n}: the content of ``metrics.json``."""
+    return {
+        name: {scenario: r.summary for scenario, r in per.items()} for name, per in evaluation.results.items()
+    }
+
+
+# --- the thesis and anchor comparison ------------------------------------------------------------
+def _get(s: Summary, scenario: str, metric: str) -> dict | None:
+    return s.get(scenario, {}).get(metric)
+
+
+def _top_speed(s: Summary) -> tuple[str, dict | None]:
+    """The speed scenario with the highest achieved speed among those where every robot survived."""
+    best, stat = "", None
+    for name in [n for n in s if n.startswith("speed_") or n == "nominal"]:
+        speed, survival = _get(s, name, "speed_mps"), _get(s, name, "survival")
+        if survival and survival["mean"] == 1.0 and speed and (stat is None or speed["mean"] > stat["mean"]):
+            best, stat = name, speed
+    return best, stat
+
+
+def reference_rows(s: Summary) -> list[tuple[str, str, str, str]]:
+    """(quantity, reference figure, its source, ours) rows for one controller's summary."""
+    top_name, _ = _top_speed(s)
+    no_ff = _get(s, "no_feedforward", "swing_tracking_error_rad")
+    cot = {n: _get(s, n, "cot_electrical") for n in s if n.startswith("speed_") or n == "nominal"}
+    cheapest = min((n for n in cot if cot[n] and cot[n]["n"]), key=lambda n: cot[n]["mean"], default="")
+    return [
+        (
+            "largest roll while walking (rad)",
+            "within 0.05",
+            "thesis ch. 8, Figs. 7.7-7.8",
+            f"{fmt(_get(s, 'nominal', 'roll_max_abs_rad'))} (nominal walk)",
+        ),
+        (
+            "largest pitch while walking (rad)",
+            "within 0.05",
+            "thesis ch. 8, Figs. 7.7-7.8",
+            f"{fmt(_get(s, 'nominal', 'pitch_max_abs_rad'))} (nominal walk)",
+        ),
+        (
+            "joint tracking error, feedback only (rad)",
+            "0.033 mean |e|",
+            "thesis Fig. 7.5 (0.5 Hz swing trajectory)",
+            f"{fmt(no_ff)} (swing legs, no_feedforward)" if no_ff else "not run (--quick)",
+        ),
+        (
+            "joint tracking error, with feedforward (rad)",
+            "0.010 mean |e|",
+            "thesis Fig. 7.5 (0.5 Hz swing trajectory)",
+            f"{fmt(_get(s, 'nominal', 'swing_tracking_error_rad'))} (swing legs, nominal walk)",
+        ),
+        (
+            "top speed (m/s)",
+            "0.75 theoretical; RHex 0.55",
+            "thesis ch. 3 (actuator limits); RHex, IJRR 2001",
+            f"{fmt(_get(s, top_name, 'speed_mps'))} ({top_name}, fastest with every robot standing)",
+        ),
+        (
+            "speed (body lengths/s)",
+            "RHex about 1; static hexapods 0.1-0.22",
+            "RHex, IJRR 2001; multi-DOF hexapods of that era",
+            f"{fmt(_get(s, 'nominal', 'speed_body_lengths_per_s'))} nominal, "
+            f"{fmt(_get(s, top_name, 'speed_body_lengths_per_s'))} top",
+        ),
+        (
+            "Froude number v^2 / (g h)",
+            "walk-run transition about 0.4",
+            "thesis ch. 3",
+            f"{fmt(_get(s, top_name, 'froude'))} at top speed",
+        ),
+        (
+            "cost of transport (electrical, I^2 R included)",
+            "MIT Cheetah 0.5, iSprawl 1.7, BigDog 15",
+            "published landmarks",
+            f"{fmt(_get(s, 'nominal', 'cot_electrical'))} nominal, "
+            f"{fmt(cot.get(cheapest))} lowest ({cheapest})",
+        ),
+    ]
+
+
+# --- figures -------------------------------------------------------------------------------------
+def write_figures(
+    evaluation: Evaluation, out: pathlib.Path, dpi: int = 80, gif_seconds: float = 6.0
+) -> tuple[list[tuple[str, str, str]], list[str]]:
+    """Writes the figures: the scenario overview and speed plot of every controller, the rest of
+    the first controller that ran the whole battery; returns [(file, title, caption)] and notes
+    on figures that could not be made."""
+    figures: list[tuple[str, str, str]] = []
+    notes: list[str] = []
+
+    def add(file: str, title: str, caption: str, draw: Callable[[str], None]) -> None:
+        draw(str(out / file))
+        figures.append((file, title, caption))
+
+    add(
+        "scenarios.png",
+        "Survival and tilt per scenario",
+        "Fraction of robots that did not fall, and the largest roll or pitch (mean over seeds), "
+        "every scenario.",
+        lambda p: plots.plot_scenarios(summaries(evaluation), p, dpi=dpi),
+    )
+    full = [n for n, per in evaluation.results.items() if "sim_to_sim_c" in per]  # ran the whole battery
+    if not full:
+        notes.append("no controller ran the whole battery: only the scenario figure is drawn")
+        return figures, notes
+    name = full[0]
+    ctrl, res = evaluation.controllers[name], evaluation.results[name]
+    nominal = res["nominal"].series
+
+    add(
+        "walk.png",
+        "Body coordinates while walking",
+        f"{name}, nominal walk: body height (true and estimated, eq. 6.1), roll and pitch with the thesis's "
+        "0.05 rad band, and joint tracking error per joint type; robot 0 with the batch's range shaded "
+        "(thesis Figs. 7.7-7.8).",
+        lambda p: plots.plot_walk(ctrl, nominal, p, dpi=dpi),
+    )
+    add(
+        "joint_tracking.png",
+        "Joint tracking while walking",
+        f"{name}: q_ref - q of leg 1's joints over two gait cycles, swing shaded, beside the thesis's mean "
+        "errors with and without feedforward (Fig. 7.5).",
+        lambda p: plots.plot_joint_tracking(ctrl, nominal, p, dpi=dpi),
+    )
+    speed_rows = {
+        c: [
+            (_commanded_speed(r.scenario), r.summary)
+            for n, r in per.items()
+            if n.startswith("speed_") or n == "nominal"
+        ]
+        for c, per in evaluation.results.items()
+        if c in full
+    }
+    add(
+        "speeds.png",
+        "Speed and cost of transport",
+        "Achieved against commanded forward speed and the electrical cost of transport, "
+        "mean ± std over seeds.",
+        lambda p: plots.plot_speeds(
+            {c: sorted(r, key=lambda x: x[0]) for c, r in speed_rows.items()}, p, dpi=dpi
+        ),
+    )
+    push = res["push"]
+    add(
+        "push.png",
+        "Push recovery",
+        f"{name}: roll and pitch of every robot of the push scenario; pushes of {battery.PUSH_FORCE:g} N for "
+        f"{battery.PUSH_SECONDS:g} s shaded.",
+        lambda p: plots.plot_push(ctrl, push.series, push.force, p, dpi=dpi),
+    )
+    add(
+        "sim_to_sim.png",
+        "MJX against C MuJoCo",
+        f"{name}: torso travel, height, roll and pitch of the same robot from the same start, MJX (float32) "
+        "and C MuJoCo (float64) with the NumPy controller, noise-free sensors.",
+        lambda p: plots.plot_sim_to_sim(
+            ctrl, res["sim_to_sim_mjx"].series, res["sim_to_sim_c"].series, p, dpi=dpi
+        ),
+    )
+    add(
+        "frf.png",
+        "Joint frequency responses (model)",
+        "Theta / T_m of joints 1-3 of a leg in the air from the two-mass model (eq. 7.1-7.3) with the "
+        "simulated link inertias: the resonances the joint controllers of Table 7.1 must respect.",
+        lambda p: plots.plot_joint_frf(ctrl.robot, p, dpi=dpi),
+    )
+    import mujoco
+
+    from hexapod_mjx.eval import render
+    from hexapod_mjx.model import build_model
+
+    try:
+        frames = render.render_frames(build_model(ctrl.robot), nominal, seconds=gif_seconds, fps=8.0)
+        render.write_gif(frames, str(out / "walk.gif"), fps=8.0)
+        figures.append(
+            (
+                "walk.gif",
+                "The walk",
+                f"{name}, robot 0 of the nominal walk, first {gif_seconds:g} s, rendered offscreen.",
+            )
+        )
+    except (mujoco.FatalError, RuntimeError, ImportError) as e:  # no OpenGL context: say so in the report
+        notes.append(
+            f"walk.gif not rendered: {type(e).__name__}: {e} (set MUJOCO_GL=egl before mujoco loads)"
+        )
+    return figures, notes
+
+
+def _commanded_speed(scenario: battery.Scenario) -> float:
+    s = scenario.segments[0]
+    return math.hypot(s.vx, s.vy)
+
+
+# --- writing -------------------------------------------------------------------------------------
+def _md_table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(c.replace("|", "\\|") for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def _html_table(header: list[str], rows: list[list[str]]) -> str:
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>" for row in rows)
+    table = f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+    return f'<div class="scroll">{table}</div>'
+
+
+def report_tables(evaluation: Evaluation) -> list[tuple[str, str, list[str], list[list[str]]]]:
+    """The report's tables as (title, caption, header, rows), in order."""
+    s = summaries(evaluation)
+    tables = []
+    status = [[n, "evaluated", _controller_note(evaluation, n)] for n in evaluation.results]
+    status += [[n, "skipped", why] for n, why in evaluation.skipped.items()]
+    tables.append(
+        (
+            "Controllers",
+            "Controllers asked for; the unavailable ones are skipped, never faked.",
+            ["controller", "status", "note"],
+            status,
+        )
+    )
+    for name, per in s.items():
+        tables.append(
+            (
+                f"Against the thesis and anchors: {name}",
+                "Reference figures beside ours (mean ± std over seeds).",
+                ["quantity", "reference", "source", "ours"],
+                [list(r) for r in reference_rows(per)],
+            )
+        )
+    any_results = next(iter(evaluation.results.values()), {})
+    tables.append(
+        (
+            "Scenarios",
+            f"{evaluation.size.robots} robots (seeds from {evaluation.seed}) x "
+            f"{evaluation.size.seconds:g} s each; metrics skip the first gait cycle.",
+            ["scenario", "what"],
+            [[n, r.scenario.what] for n, r in any_results.items()],
+        )
+    )
+    for name, per in s.items():
+        tables.append(
+            (
+                f"Key metrics: {name}",
+                "mean ± std over the robots that did not fall (survival: over all).",
+                ["scenario", *KEY_METRICS],
+                [[sc, *(fmt(m.get(k)) for k in KEY_METRICS)] for sc, m in per.items()],
+            )
+        )
+    if len(s) > 1:
+        for metric in (
+            "survival",
+            "speed_mps",
+            "velocity_tracking_rms_mps",
+            "cot_electrical",
+            "roll_max_abs_rad",
+        ):
+            scen = list(next(iter(s.values())))
+            tables.append(
+                (
+                    f"Side by side: {metric}",
+                    battery.METRIC_UNITS[metric],
+                    ["scenario", *s],
+                    [[sc, *(fmt(s[c].get(sc, {}).get(metric)) for c in s)] for sc in scen],
+                )
+            )
+    for name, per in s.items():
+        metrics = list(battery.METRIC_UNITS)
+        tables.append(
+            (
+                f"All metrics: {name}",
+                "Every metric of every scenario, mean ± std (n robots in metrics.json).",
+                ["metric", "unit", *per],
+                [[m, battery.METRIC_UNITS[m], *(fmt(per[sc].get(m)) for sc in per)] for m in metrics],
+            )
+        )
+    return tables
+
+
+def _controller_note(evaluation: Evaluation, name: str) -> str:
+    t = evaluation.timings.get(name, {})
+    return f"battery in {t.get('total_s', float('nan')):.0f} s"
+
+
+def run_document(evaluation: Evaluation, notes: list[str]) -> dict[str, Any]:
+    """The content of ``run.json``."""
+    import importlib.metadata as md
+
+    any_results = next(iter(evaluation.results.values()), {})
+    versions = {}
+    for package in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "hexapod-mjx"):
+        try:
+            versions[package] = md.version(package)
+        except md.PackageNotFoundError:
+            versions[package] = "not installed"
+    return {
+        "battery": dataclasses.asdict(evaluation.size),
+        "seed": evaluation.seed,
+        "scenarios": {n: r.scenario.what for n, r in any_results.items()},
+        "evaluated": list(evaluation.results),
+        "skipped": evaluation.skipped,
+        "metric_units": battery.METRIC_UNITS,
+        "timings_s": evaluation.timings,
+        "notes": notes,
+        "versions": versions,
+    }
+
+
+CSS = """
+body{font-family:system-ui,sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222}
+table{border-collapse:collapse;font-size:12px;margin:0.5em 0}
+th,td{border:1px solid #ccc;padding:2px 6px;text-align:left;white-space:nowrap}
+th{background:#f0f0f0}.scroll{overflow-x:auto}
+figure{margin:1.5em 0}img{max-width:100%;border:1px solid #ddd}figcaption{font-size:13px;color:#555}
+"""
+
+
+def write_report(
+    evaluation: Evaluation, out_dir: str | pathlib.Path, dpi: int = 80, gif_seconds: float = 6.0
+) -> dict:
+    """Writes the report files (module docstring) into `out_dir` (created); returns
+    {"html", "markdown", "metrics", "run", "figures", "notes"} with their paths.
+
+    Raises:
+        ValueError: when no controller was evaluated (nothing to report).
+    """
+    if not evaluation.results:
+        raise ValueError(
+            "write_report: no controller was evaluated (skipped: "
+            + "; ".join(f"{k}: {v}" for k, v in evaluation.skipped.items())
+            + ")"
+        )
+    out = pathlib.Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    figures, notes = write_figures(evaluation, out, dpi, gif_seconds)
+    tables = report_tables(evaluation)
+    (out / "metrics.json").write_text(json.dumps(summaries(evaluation), indent=1) + "\n", encoding="utf-8")
+    (out / "run.json").write_text(
+        json.dumps(run_document(evaluation, notes), indent=1) + "\n", encoding="utf-8"
+    )
+    title = "hexapod-mjx evaluation report"
+    size = evaluation.size
+    intro = (
+        f"Battery: {size.robots} robots per scenario, {size.seconds:g} s each, seeds from {evaluation.seed}"
+        f"{'' if size.terrain else ' (--quick: no terrain or feedforward-off scenarios)'}; "
+        f"controllers evaluated: {', '.join(evaluation.results)}"
+        + (f"; skipped: {', '.join(evaluation.skipped)}" if evaluation.skipped else "")
+        + ". Full numbers: metrics.json (controller -> scenario -> metric -> {mean, std, n})."
+    )
+    md = [f"# {title}", "", intro, ""]
+    page = [
+        f"<!doctype html><html lang='en'><head><meta charset='utf-8'><title>{title}</title>",
+        f"<style>{CSS}</style></head><body>",
+        f"<h1>{title}</h1>",
+        f"<p>{html.escape(intro)}</p>",
+    ]
+    for note in notes:
+        md += [f"> Note: {note}", ""]
+        page.append(f"<p><b>Note:</b> {html.escape(note)}</p>")
+    for heading, caption, header, rows in tables:
+        md += [f"## {heading}", "", caption, "", _md_table(header, rows), ""]
+        page += [
+            f"<h2>{html.escape(heading)}</h2>",
+            f"<p>{html.escape(caption)}</p>",
+            _html_table(header, rows),
+        ]
+        if heading == "Scenarios":  # the figures after the controllers, the comparison and the scenarios
+            md += ["## Figures", ""]
+            page.append("<h2>Figures</h2>")
+            for file, fig_title, fig_caption in figures:
+                md += [f"### {fig_title}", "", f"![{fig_title}]({file})", "", fig_caption, ""]
+                mime = "image/gif" if file.endswith(".gif") else "image/png"
+                data = base64.b64encode((out / file).read_bytes()).decode("ascii")
+                page.append(
+                    f"<figure><img src='data:{mime};base64,{data}' alt='{html.escape(fig_title)}'>"
+                    f"<figcaption><b>{html.escape(fig_title)}.</b> {html.escape(fig_caption)}"
+                    "</figcaption></figure>"
+                )
+    page.append("</body></html>")
+    (out / "report.md").write_text("\n".join(md), encoding="utf-8")
+    (out / "report.html").write_text("\n".join(page) + "\n", encoding="utf-8")
+    return {
+        "html": str(out / "report.html"),
+        "markdown": str(out / "report.md"),
+        "metrics": str(out / "metrics.json"),
+        "run": str(out / "run.json"),
+        "figures": [str(out / f) for f, _, _ in figures],
+        "notes": notes,
+    }

@@ -1,0 +1,230 @@
+"""The evaluation battery and its report: `hexapod eval --quick` end to end (what CI runs), the
+HTML report opened in headless Chromium, and the battery's scenario physics.
+
+The quick battery runs once per module in a subprocess (``MUJOCO_GL=egl`` must be set before
+mujoco loads, for the GIF; JAX's persistent cache as in conftest): about 1-2 minutes.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import os
+import pathlib
+import re
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from hexapod_mjx.eval import battery, runtime_eval
+from hexapod_mjx.eval.walk import Segment
+from hexapod_mjx.sim import HexapodSim
+
+CACHE = os.environ.get("HEXAPOD_JAX_CACHE", str(pathlib.Path(__file__).parent.parent / ".jax_cache"))
+FIGURES = (
+    "walk.png",
+    "joint_tracking.png",
+    "speeds.png",
+    "scenarios.png",
+    "push.png",
+    "sim_to_sim.png",
+    "frf.png",
+)
+
+
+@pytest.fixture(scope="module")
+def quick_report(tmp_path_factory):
+    """`hexapod eval --quick` with every controller name: default runs, the others are skipped."""
+    out = tmp_path_factory.mktemp("eval") / "report"
+    env = {
+        **os.environ,
+        "MUJOCO_GL": "egl",
+        "JAX_COMPILATION_CACHE_DIR": CACHE,
+        "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "1",
+    }
+    command = [sys.executable, "-m", "hexapod_mjx.cli", "eval", "--quick", "--out", str(out)]
+    run = subprocess.run(command, env=env, capture_output=True, text=True, timeout=900)
+    assert run.returncode == 0, run.stderr[-3000:]
+    paths = json.loads(run.stdout)
+    print(f"hexapod eval --quick: {paths['wall_s']} s")
+    return out, paths
+
+
+def test_quick_report_writes_metrics_for_every_scenario(quick_report):
+    out, paths = quick_report
+    metrics = json.loads((out / "metrics.json").read_text())
+    run = json.loads((out / "run.json").read_text())
+    # controller -> scenario -> metric -> {mean, std, n}; what is not available is skipped, with why
+    runtime = runtime_eval.runtime_available() is None
+    assert list(metrics) == ["default", "runtime"] if runtime else ["default"]
+    assert set(run["skipped"]) == {"tuned", "residual"} | (set() if runtime else {"runtime"})
+    assert all(run["skipped"].values())
+    per = metrics["default"]
+    expected = {s.name for s in battery.scenarios(battery.QUICK)} | {"sim_to_sim_c"}
+    assert set(per) == expected == set(run["scenarios"])
+    for scenario, values in per.items():
+        assert set(values) == set(battery.METRIC_UNITS), scenario
+        assert values["survival"]["n"] == (1 if scenario == "sim_to_sim_c" else battery.QUICK.robots)
+        for stat in values.values():
+            assert set(stat) == {"mean", "std", "n"}
+    assert all(per[s]["survival"]["mean"] == 1.0 for s in ("nominal", "speed_0.05", "speed_0.25", "payload"))
+    # the commanded speeds come out in order, each within 25 % of its command up to 0.4 m/s
+    speeds = [per[s]["speed_mps"]["mean"] for s in ("speed_0.05", "nominal", "speed_0.25", "speed_0.40")]
+    assert speeds == sorted(speeds)
+    assert np.allclose(speeds, [0.05, 0.12, 0.25, 0.4], rtol=0.25)
+    assert per["turn_in_place"]["yaw_rate_tracking_rms_radps"]["mean"] < 0.1 < battery.TURN_RATE
+    # the scenario physics reaches the simulation: pushes tilt, soft springs deflect more,
+    # low friction slips
+    assert per["push"]["roll_max_abs_rad"]["mean"] > 2 * per["nominal"]["roll_max_abs_rad"]["mean"]
+    soft, stiff = (
+        per[s]["peak_spring_deflection_fraction"]["mean"] for s in ("springs_-20%", "springs_+20%")
+    )
+    assert soft > stiff
+    assert per["friction_0.4"]["foot_slip_mps"]["mean"] > 2 * per["friction_1.0"]["foot_slip_mps"]["mean"]
+    # sim-to-sim: C MuJoCo walks like its MJX twin from the same start
+    mjx, c = per["sim_to_sim_mjx"], per["sim_to_sim_c"]
+    assert c["speed_mps"]["mean"] == pytest.approx(mjx["speed_mps"]["mean"], rel=0.15)
+    assert c["cot_electrical"]["mean"] == pytest.approx(mjx["cot_electrical"]["mean"], rel=0.15)
+    if runtime:  # the exported runtime on C MuJoCo walks the nominal command like MJX
+        nominal = metrics["runtime"]["nominal"]
+        assert list(metrics["runtime"]) == ["nominal"] and nominal["survival"]["mean"] == 1.0
+        assert nominal["speed_mps"]["mean"] == pytest.approx(per["nominal"]["speed_mps"]["mean"], rel=0.2)
+        assert nominal["pitch_max_abs_rad"]["mean"] < 0.05
+    assert paths["notes"] == []  # every figure, the GIF included, was made
+    for name in (*FIGURES, "walk.gif", "report.md", "report.html"):
+        assert (out / name).stat().st_size > 1000, name
+
+
+def test_markdown_summary_has_the_thesis_table_and_its_figures(quick_report):
+    out, _ = quick_report
+    md = (out / "report.md").read_text()
+    for row in (
+        "largest roll while walking",
+        "joint tracking error, with feedforward",
+        "top speed",
+        "cost of transport",
+    ):
+        assert row in md
+    assert "0.033" in md and "0.010" in md and "RHex 0.55" in md
+    linked = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
+    assert sorted(linked) == sorted((*FIGURES, "walk.gif"))
+
+
+# --- headless Chromium ---------------------------------------------------------------------------
+CHECK = """<script>
+window.addEventListener("load", () => {
+  const images = [...document.images].map(
+    i => i.complete && i.naturalWidth > 0 && i.getBoundingClientRect().height > 0);
+  const tables = [...document.querySelectorAll("table")].map(
+    t => t.rows.length > 1 && t.getBoundingClientRect().height > 0);
+  document.body.setAttribute("data-check", JSON.stringify({images, tables}));
+});
+</script></body>"""
+
+
+def _chromium() -> str:
+    path = shutil.which("chromium") or shutil.which("chromium-browser")
+    if path is None:
+        if os.environ.get("HEXAPOD_REQUIRE_CHROMIUM") == "1":
+            pytest.fail(
+                "HEXAPOD_REQUIRE_CHROMIUM=1 but no chromium on PATH (Debian: apt-get install chromium)"
+            )
+        pytest.skip("no chromium on PATH (Debian: apt-get install chromium; .ci/run installs it)")
+    return path
+
+
+def open_in_chromium(page: pathlib.Path) -> tuple[dict, list[str]]:
+    """Loads a copy of `page` with a checker script in headless Chromium; returns, per image and
+    table, whether it rendered (loaded, non-empty, laid out), and the console messages."""
+    checked = page.with_name(page.stem + "_checked.html")
+    checked.write_text(page.read_text(encoding="utf-8").replace("</body>", CHECK), encoding="utf-8")
+    run = subprocess.run(
+        [
+            _chromium(),
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--enable-logging=stderr",
+            "--v=0",
+            "--virtual-time-budget=10000",
+            "--dump-dom",
+            checked.as_uri(),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert run.returncode == 0, run.stderr[-2000:]
+    found = re.search(r'data-check="([^"]*)"', run.stdout)
+    assert found, "the page's load event never ran: " + run.stdout[:500]
+    console = [line for line in run.stderr.splitlines() if ":CONSOLE" in line]
+    return json.loads(html.unescape(found.group(1))), console
+
+
+def test_html_report_renders_every_figure_and_table_in_chromium(quick_report):
+    out, _ = quick_report
+    check, console = open_in_chromium(out / "report.html")
+    assert console == []
+    assert len(check["images"]) == len(FIGURES) + 1 and all(check["images"])  # + the GIF
+    assert len(check["tables"]) >= 5 and all(check["tables"])
+    assert "data:image/png;base64," in (out / "report.html").read_text()  # self-contained
+
+
+def test_the_chromium_check_sees_a_broken_image_and_a_script_error(tmp_path):
+    page = tmp_path / "broken.html"
+    page.write_text(
+        "<!doctype html><html><body><table><tr><th>a</th></tr><tr><td>1</td></tr></table>"
+        "<table></table><img src='data:image/png;base64,AAAA' alt='x'>"
+        "<script>console.error('boom'); undefinedFunction();</script></body></html>"
+    )
+    check, console = open_in_chromium(page)
+    assert check == {"images": [False], "tables": [True, False]}
+    assert any("boom" in line for line in console) and any("undefinedFunction" in line for line in console)
+
+
+# --- scenario physics (no simulation) -------------------------------------------------------------
+def test_payload_and_parameter_shifts_change_the_robot_as_stated():
+    sim = HexapodSim()
+    nominal = sim.nominal_variation()
+    t = sim.torso_id
+    segments = (Segment(0.0, vx=0.1),)
+    v = battery.scenario_variation(sim, battery.Scenario("p", "", segments, payload=True))
+    m0 = float(nominal.body_mass[t])
+    assert float(v.body_mass[t]) == pytest.approx(m0 + battery.PAYLOAD_MASS)
+    shift = np.asarray(v.body_ipos[t] - nominal.body_ipos[t])
+    assert np.allclose(
+        shift, np.asarray(battery.PAYLOAD_OFFSET) * battery.PAYLOAD_MASS / (m0 + 1.0), atol=1e-6
+    )
+    assert np.all(np.asarray(v.body_inertia[t]) >= np.asarray(nominal.body_inertia[t]))
+    assert float(np.asarray(v.body_mass).sum()) == pytest.approx(
+        float(np.asarray(nominal.body_mass).sum()) + 1.0
+    )
+    s = battery.scenario_variation(
+        sim, battery.Scenario("s", "", segments, spring_scale=0.8, friction=0.4, delay=0.015, noise=False)
+    )
+    assert np.allclose(s.tendon_stiffness, 0.8 * nominal.tendon_stiffness)
+    assert np.allclose(s.pair_friction[:, :2], 0.4) and np.allclose(
+        s.pair_friction[:, 2:], nominal.pair_friction[:, 2:]
+    )
+    assert float(s.delay) == pytest.approx(0.015) and float(s.noise_scale) == 0.0
+    with pytest.raises(ValueError, match="delay = 0.5 s; allowed range"):
+        battery.scenario_variation(sim, battery.Scenario("d", "", segments, delay=0.5))
+
+
+def test_pushes_meet_the_gait_at_random_phases():
+    scenario = battery.Scenario("push", "", (Segment(0.0),), push_force=60.0)
+    dt, cycle = 0.004, 1.0
+    force = battery.push_forces(scenario, ticks=2500, robots=8, dt=dt, cycle_time=cycle, seed=3)
+    magnitude = np.linalg.norm(force, axis=-1)
+    assert np.allclose(magnitude[magnitude > 0], 60.0, rtol=1e-5) and np.all(force[..., 2] == 0)
+    pushed = magnitude > 0
+    starts = [np.flatnonzero(np.diff(pushed[:, r].astype(int)) == 1) + 1 for r in range(8)]
+    assert all(len(s) == 3 for s in starts)  # at about 2, 5 and 8 s of 10
+    assert np.all(pushed.sum(axis=0) == 3 * round(battery.PUSH_SECONDS / dt))
+    phases = np.array([(s * dt / cycle) % 1.0 for s in starts]).ravel()
+    assert np.ptp(phases) > 0.5  # spread over the gait cycle, not one phase
+    quiet = battery.push_forces(battery.Scenario("n", "", (Segment(0.0),)), 2500, 8, dt, cycle, 3)
+    assert not quiet.any()
