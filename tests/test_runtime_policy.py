@@ -125,3 +125,19 @@ def test_policy_is_faded_in_while_walking_and_replays_bit_identically(policy_bun
     replay.open()
     run_loop(replay, RuntimeController(policy_bundle), len(rec) + 1, paced=False)
     assert np.array_equal(replay.commands[: replay.written], rec["command"])
+
+
+def test_a_bad_action_scale_is_refused_naming_it(policy_bundle, tmp_path):
+    import json
+    import shutil
+
+    path = tmp_path / "b"
+    shutil.copytree(policy_bundle.path, path)
+    doc = json.loads((path / B.INTERFACE).read_text())
+    doc["policy"]["action"][1]["scale"] = -0.3
+    (path / B.INTERFACE).write_text(json.dumps(doc))
+    manifest = json.loads((path / B.MANIFEST).read_text())
+    manifest["files"][B.INTERFACE] = B.sha256(path / B.INTERFACE)
+    (path / B.MANIFEST).write_text(json.dumps(manifest))
+    with pytest.raises(ValueError, match="policy action 'current' scale = -0.3; allowed range: >= 0"):
+        B.load_bundle(path)

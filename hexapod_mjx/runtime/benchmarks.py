@@ -118,7 +118,19 @@ def _mjx_speed(ctrl: Any, command: Any, seeds: int, seconds: float) -> dict[str,
     return {"speed_mps": metrics["speed_mps"], "falls": metrics["falls"], "robots": metrics["batch"]}
 
 
-def _runtime_runs(bundle_path: Path, hardware: str, seeds: int, seconds: float) -> list[dict[str, Any]]:
+def _fell(run: dict[str, Any], standing_height: float) -> bool:
+    """The environments' and evaluation's fall criterion (`envs.task.fallen`) on a run's summary."""
+    from hexapod_mjx.envs.task import TaskParams, fallen
+
+    roll_pitch = np.asarray(run["walk_roll_pitch_max_rad"] or [np.inf, np.inf])
+    return bool(
+        fallen(np.asarray(run["walk_base_height_min_m"]), roll_pitch, standing_height, TaskParams(), xp=np)
+    )
+
+
+def _runtime_runs(
+    bundle_path: Path, hardware: str, seeds: int, seconds: float, standing_height: float
+) -> list[dict[str, Any]]:
     runs = []
     for seed in range(seeds):
         server = None
@@ -150,6 +162,7 @@ def _runtime_runs(bundle_path: Path, hardware: str, seeds: int, seconds: float) 
             {
                 "seed": seed,
                 "speed_mps": out["walk_speed_mps"],
+                "fell": _fell(out, standing_height),
                 "faults": out["faults"],
                 "tick_compute_us_p99": out["tick_compute_us_p99"],
             }
@@ -169,13 +182,14 @@ def sim_to_sim(seeds: int, seconds: float) -> dict[str, Any]:
         mjx = _mjx_speed(cf.controller, cf.command, seeds, walk_seconds)
         out: dict[str, Any] = {"machine": _machine(), "controller": cf.metadata, "mjx": mjx}
         for hardware in ("mujoco", "udp"):
-            runs = _runtime_runs(path, hardware, seeds, seconds)
+            runs = _runtime_runs(path, hardware, seeds, seconds, cf.controller.robot.pose.standing_height)
             speeds = np.array([r["speed_mps"] for r in runs])
             out[hardware] = {
                 "runs": runs,
                 "speed_mps_mean": float(np.nanmean(speeds)),
                 "speed_ratio_to_mjx": float(np.nanmean(speeds) / mjx["speed_mps"]),
                 "runs_with_faults": sum(bool(r["faults"]) for r in runs),
+                "falls": sum(r["fell"] for r in runs),
             }
     return out
 

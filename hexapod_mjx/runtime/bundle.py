@@ -21,6 +21,7 @@ import datetime
 import hashlib
 import importlib.metadata
 import json
+import math
 import os
 import pathlib
 import subprocess
@@ -283,6 +284,14 @@ def load_bundle(path: str | os.PathLike) -> Bundle:
             raise ValueError(f"{where}: 'policy' must be null or a policy description")
         scale_of = {a.get("name"): a.get("scale") for a in policy_doc["action"] if isinstance(a, dict)}
         scales = PolicyScales(scale_of.get("foot_offset"), scale_of.get("current"))
+        for name, value in scales._asdict().items():
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not math.isfinite(value)
+                or value < 0
+            ):
+                raise ValueError(f"{where}: policy action {name!r} scale = {value!r}; allowed range: >= 0")
         expected_policy = policy_interface(
             str(policy_doc.get("onnx_input")), str(policy_doc.get("onnx_output")), scales
         )

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from hexapod_mjx import sensors
 from hexapod_mjx.runtime.bringup import Stage
 from hexapod_mjx.runtime.controller import Readings, RuntimeController
 from hexapod_mjx.runtime.hardware import Hardware, HardwareError, SensorBuffer, joint_angles, motor_angles
@@ -250,7 +251,8 @@ def summary(result: LoopResult, controller: RuntimeController, paced: bool) -> d
     """The end-of-run summary: ticks, overruns, timing p50/p99, distance and speed, safety events.
 
     Distance and speed (simulator backends only) are measured over the walking stage after the
-    command ramp and one gait cycle, as `eval.walk.walk_metrics` skips the first cycle.
+    command ramp and one gait cycle, as `eval.walk.walk_metrics` skips the first cycle; the lowest
+    torso height and the largest true roll and pitch over the walking stage, for a fall criterion.
     """
     n = result.ticks
     compute = result.compute_ns[:n]
@@ -266,6 +268,11 @@ def summary(result: LoopResult, controller: RuntimeController, paced: bool) -> d
     if walked and np.all(np.isfinite(base[first:, :2])):
         distance = float(np.linalg.norm(base[-1, :2] - base[first, :2]))
         speed = distance / ((n - 1 - first) * dt)
+    walking_base = base[stages == Stage.WALK]
+    walking_base = walking_base[np.all(np.isfinite(walking_base), axis=1)]
+    tilt = (
+        np.abs(sensors.roll_pitch_from_quat(walking_base[:, 3:7])) if len(walking_base) else np.zeros((0, 2))
+    )
     return {
         "ticks": n,
         "seconds": n * dt,
@@ -281,6 +288,8 @@ def summary(result: LoopResult, controller: RuntimeController, paced: bool) -> d
         "walk_distance_m": distance,
         "walk_speed_mps": speed,
         "commanded_speed_mps": controller.bundle.controller.command.speed,
+        "walk_base_height_min_m": float(walking_base[:, 2].min()) if len(walking_base) else float("nan"),
+        "walk_roll_pitch_max_rad": [float(v) for v in tilt.max(axis=0)] if len(tilt) else [],
         "faults": [f.name for f in Fault if f and result.faults & f],
         "safety_events": [e._asdict() for e in result.events],
     }
