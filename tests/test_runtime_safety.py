@@ -29,6 +29,8 @@ class Faulty(MujocoHardware):
     def read(self, out: SensorBuffer) -> bool:
         fresh = super().read(out)
         k, self.tick = self.tick, self.tick + 1
+        if self.fault == "silent":  # nothing ever arrives
+            return False
         if self.fault == "mismatch" and k == 0:
             out.motor_counts[4] += int(0.2 / (2 * np.pi / motor_counts_per_rev(self.robot)))
         if k < FAULT_TICK:
@@ -98,6 +100,13 @@ def test_encoder_mismatch_at_start_never_enables_the_drives(bundle, tmp_path):
         events[0]["tick"] == 0
         and "leg2_theta2: motor and joint encoders differ by 0.19" in events[0]["cause"]
     )
+    assert not any(enabled for enabled, _ in hardware.enabled_log) and not rec["command"].any()
+
+
+def test_no_sensor_frame_at_start_never_enables_the_drives(bundle, tmp_path):
+    result, hardware, rec, events = _run(bundle, "silent", tmp_path)
+    assert result.faults == Fault.STALE_SENSOR and events[0]["tick"] == 0
+    assert events[0]["cause"] == "no sensor frame at start"
     assert not any(enabled for enabled, _ in hardware.enabled_log) and not rec["command"].any()
 
 

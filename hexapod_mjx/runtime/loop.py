@@ -181,6 +181,8 @@ def run_loop(
             joint_angles(buffer.joint_counts, robot, out=readings.joint_angle)
             motor_angles(buffer.motor_counts, robot, out=readings.motor_angle)
             if tick == 0:
+                if not fresh:
+                    supervisor.trip(tick, now_s, Fault.STALE_SENSOR, "no sensor frame at start")
                 supervisor.check_start(tick, now_s, readings.joint_angle, readings.motor_angle)
                 if not supervisor.tripped:
                     hardware.enable()

@@ -1,10 +1,11 @@
 """The `udp` backend: the robot behind binary UDP frames (`udp_protocol`), e.g. ``hexapod hw-sim``.
 
 Each `write` sends a command frame with the next sequence number; each `read` waits up to
-``receive_timeout`` for a sensor frame acknowledging the last command and keeps the newest valid
-one. A lost, late, corrupted or out-of-order frame leaves the buffer at the last reading and
-`read` returns False; the supervisor's watchdog decides when that has lasted too long. Counters
-(``received``, ``lost``, ``corrupted``) say what happened on the link.
+``receive_timeout`` for a sensor frame acknowledging the last command (lockstep, e.g. a simulator;
+for free-running hardware any newer frame) and keeps the newest valid one. A lost, late,
+corrupted or out-of-order frame leaves the buffer at the last reading and `read` returns False;
+the supervisor's watchdog decides when that has lasted too long. Counters (``received``,
+``lost``, ``corrupted``) say what happened on the link.
 """
 
 from __future__ import annotations
@@ -87,7 +88,8 @@ class UdpHardware(Hardware):
             out.estop = bool(int(frame["flags"]) & P.ESTOP)
             out.sequence = int(frame["sequence"])
             self.received += 1
-            got = int(frame["ack"]) == self.sequence or got
+            # lockstep: fresh = the state after the last command; free-running hardware: any newer frame
+            got = got or not self.lockstep or int(frame["ack"]) == self.sequence
 
     def open(self) -> None:
         """Connects and waits for the first sensor frame (drives disabled)."""
