@@ -13,23 +13,29 @@ the function unchanged, so the JAX results do not change.
 from __future__ import annotations
 
 import functools
+import types
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
-_PLAIN = (int, float, str, bool, type(None))
+_PLAIN = frozenset({int, float, str, bool, type(None), tuple, types.ModuleType})  # keyed by value
 MAX_ENTRIES = 256  # per function
 
 
-def _key_part(value: Any) -> Any:
-    if isinstance(value, _PLAIN):
-        return (type(value), value)
-    if isinstance(value, tuple) and all(isinstance(v, _PLAIN) for v in value):
-        return (tuple, value)
-    if isinstance(value, np.ndarray) or hasattr(value, "aval"):
-        raise TypeError("arrays are not cached")
-    return (id, id(value))
+def _key(args: tuple, kwargs: dict[str, Any]) -> tuple | None:
+    """The cache key of a call: plain values by (type, value), other objects by identity; None for
+    a call with an array argument (not cached)."""
+    key = []
+    for a in (*args, *kwargs.values()):
+        kind = type(a)
+        if kind in _PLAIN:
+            key.append((kind, a))
+        elif kind is np.ndarray or hasattr(a, "aval"):
+            return None
+        else:
+            key.append((id, id(a)))
+    return (*key, *kwargs)
 
 
 def _freeze(value: Any) -> Any:
@@ -44,8 +50,8 @@ def _freeze(value: Any) -> Any:
 def numpy_constant(fn: Callable[..., Any]) -> Callable[..., Any]:
     """Caches ``fn(*args, xp)`` for ``xp is numpy`` (``xp`` the last positional or a keyword).
 
-    Arguments must be parameter objects (frozen; cached by identity) or plain values; a call with
-    an array argument is not cached.
+    Arguments must be parameter objects (frozen; cached by identity) or plain values (numbers,
+    strings, tuples of them); a call with an array argument, or a tuple holding one, is not cached.
     """
     cache: dict[tuple, tuple[tuple, Any]] = {}
 
@@ -54,19 +60,19 @@ def numpy_constant(fn: Callable[..., Any]) -> Callable[..., Any]:
         xp = kwargs.get("xp", args[-1] if args else np)
         if xp is not np:
             return fn(*args, **kwargs)
+        key = _key(args, kwargs)
         try:
-            key = tuple(_key_part(a) for a in args) + tuple(
-                (k, _key_part(v)) for k, v in sorted(kwargs.items())
-            )
-        except TypeError:
+            hit = None if key is None else cache.get(key)
+        except TypeError:  # a tuple holding an unhashable value (an array)
+            key = None
+        if key is None:
             return fn(*args, **kwargs)
-        hit = cache.get(key)
         if hit is None:
             if len(cache) >= MAX_ENTRIES:  # many parameter sets in one process (a sweep): start over
                 cache.clear()
-            hit = (args, _freeze(fn(*args, **kwargs)))  # args kept: their ids stay unique
+            hit = (args, kwargs, _freeze(fn(*args, **kwargs)))  # the objects kept: their ids stay unique
             cache[key] = hit
-        return hit[1]
+        return hit[2]
 
     wrapper.cache = cache  # type: ignore[attr-defined]
     return wrapper

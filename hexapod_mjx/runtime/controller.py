@@ -46,6 +46,7 @@ class RuntimeController:
         self.robot = self.ctrl.robot
         self.dt = self.robot.sim.ctrl_dt
         self.velocity = np.asarray(bundle.controller.command.velocity, dtype=float)
+        self.nominal_command = gait.gait_command(self.ctrl.gait, *(1.0 * self.velocity))  # after the ramp
         self.hold = stand.home_hold_reference(self.robot)
         self.hold_gains = stand.HoldGains()
         self.state = walking.init_walking(self.ctrl, np)
@@ -114,7 +115,10 @@ class RuntimeController:
             self.current[:] = self._hold(r, self.hold.motor_angle, 1.0)
         else:
             command_velocity = point.progress * self.velocity
-            command = gait.gait_command(self.ctrl.gait, *command_velocity)
+            ramping = point.progress < 1.0
+            command = (
+                gait.gait_command(self.ctrl.gait, *command_velocity) if ramping else self.nominal_command
+            )
             correction = self._residual(r, command_velocity, time)
             meas = walking.Measurements(r.joint_angle, r.motor_angle, r.gyro, r.roll_pitch)
             self.state, current, self.info = walking.walking_step(
