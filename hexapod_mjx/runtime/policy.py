@@ -157,7 +157,7 @@ class MlpPolicy:
                 np.minimum(x, 0.0, out=out)
                 np.expm1(out, out=out)
                 out *= op.alpha
-                np.maximum(x, out, out=out) if op.alpha <= 1.0 else np.copyto(out, np.where(x > 0, x, out))
+                np.copyto(out, x, where=x > 0)  # ELU: alpha (e^x - 1) for x <= 0, x above
             elif kind == "Relu":
                 np.maximum(x, 0.0, out=out)
             elif kind == "Tanh":
