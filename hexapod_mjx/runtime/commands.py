@@ -118,13 +118,53 @@ def _hardware(args: argparse.Namespace, robot: Any, dt: float):
     return ReplayHardware(args.replay)
 
 
+def _report_event(event: Any) -> None:
+    """A safety event as a line on stderr."""
+    print(
+        f"\nhexapod run: safety {event.kind} at tick {event.tick} ({event.time:.3f} s): {event.cause}",
+        file=sys.stderr,
+        flush=True,
+    )
+
+
+def _status_printer(dt: float):
+    """The live status line (rewritten in place on a terminal, one line a second otherwise)."""
+    from hexapod_mjx.runtime.bringup import Stage
+    from hexapod_mjx.runtime.loop import percentile_us
+
+    tty = sys.stderr.isatty()
+
+    def status(tick: int, r: Any) -> None:
+        p99 = percentile_us(r.compute_ns[: tick + 1], 99)
+        line = (
+            f"t {tick * dt:7.2f} s  stage {Stage(int(r.stages[tick])).name:<11} "
+            f"tick p99 {p99:7.0f} us  overruns {r.overruns}  events {len(r.events)}"
+        )
+        print(("\r" if tty else "") + line, end="" if tty else "\n", file=sys.stderr, flush=True)
+
+    return status
+
+
+def _request_realtime(args: argparse.Namespace, paced: bool) -> None:
+    from hexapod_mjx.runtime.loop import configure_realtime
+
+    if args.realtime:
+        cpu = args.cpu if args.cpu is not None else max(os.sched_getaffinity(0))
+        for warning in configure_realtime(args.rt_priority, cpu):
+            print(f"hexapod run: warning: {warning}", file=sys.stderr)
+    elif paced:
+        print(
+            "hexapod run: warning: no real-time scheduling (pass --realtime to request it)", file=sys.stderr
+        )
+
+
 def run_run(args: argparse.Namespace) -> int:
-    """Loads the bundle, runs the loop, prints the summary."""
+    """Loads the bundle, runs the loop, prints the summary (exit 0; 2 refused; 3 safety stop)."""
     from hexapod_mjx.runtime import bundle as bundle_module
     from hexapod_mjx.runtime import loop
     from hexapod_mjx.runtime.controller import RuntimeController
     from hexapod_mjx.runtime.hardware import HardwareError
-    from hexapod_mjx.runtime.safety import Fault, SafetyEvent
+    from hexapod_mjx.runtime.safety import Fault
     from hexapod_mjx.runtime.tick_log import TickLog
 
     try:
@@ -133,60 +173,24 @@ def run_run(args: argparse.Namespace) -> int:
         print(f"hexapod run: refusing to run: {e}", file=sys.stderr)
         return 2
     controller = RuntimeController(bundle)
-    dt = controller.dt
-    hardware = _hardware(args, controller.robot, dt)
-    ticks = int(round(args.seconds / dt))
-    if args.hardware == "replay":
-        ticks = len(hardware.records)
+    hardware = _hardware(args, controller.robot, controller.dt)
+    ticks = len(hardware.records) if args.hardware == "replay" else int(round(args.seconds / controller.dt))
     paced = not args.free_run
-    if args.realtime:
-        cpu = args.cpu if args.cpu is not None else max(os.sched_getaffinity(0))
-        for warning in loop.configure_realtime(args.rt_priority, cpu):
-            print(f"hexapod run: warning: {warning}", file=sys.stderr)
-    elif paced:
-        print(
-            "hexapod run: warning: no real-time scheduling (pass --realtime to request it)", file=sys.stderr
-        )
-    log = None
-    if args.log:
-        header = {
-            "backend": hardware.name,
-            "control_dt": dt,
-            "bundle_manifest_sha256": bundle_module.sha256(bundle.path / bundle_module.MANIFEST),
-        }
-        log = TickLog(args.log, header)
-
-    def report(event: SafetyEvent) -> None:
-        print(
-            f"\nhexapod run: safety {event.kind} at tick {event.tick} ({event.time:.3f} s): {event.cause}",
-            file=sys.stderr,
-            flush=True,
-        )
-
-    def status(tick: int, r: loop.LoopResult) -> None:
-        p99 = loop.percentile_us(r.compute_ns[: tick + 1], 99)
-        line = (
-            f"t {tick * dt:7.2f} s  stage {loop.Stage(int(r.stages[tick])).name:<11} "
-            f"tick p99 {p99:7.0f} us  overruns {r.overruns}  events {len(r.events)}"
-        )
-        print(
-            ("\r" if sys.stderr.isatty() else "") + line,
-            end="" if sys.stderr.isatty() else "\n",
-            file=sys.stderr,
-            flush=True,
-        )
-
-    estop = []
-
-    def on_signal(signum: int, _frame: Any) -> None:
-        estop.append(f"signal {signal.Signals(signum).name}")
-
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         hardware.open()
     except HardwareError as e:
         print(f"hexapod run: {e}", file=sys.stderr)
         return 2
+    _request_realtime(args, paced)
+    manifest_hash = bundle_module.sha256(bundle.path / bundle_module.MANIFEST)
+    header = {"backend": hardware.name, "control_dt": controller.dt, "bundle_manifest_sha256": manifest_hash}
+    log = TickLog(args.log, header) if args.log else None
+    estop: list[str] = []
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        estop.append(f"signal {signal.Signals(signum).name}")
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         result = loop.run_loop(
             hardware,
@@ -194,8 +198,8 @@ def run_run(args: argparse.Namespace) -> int:
             ticks,
             paced=paced,
             log=log,
-            report=report,
-            status=None if args.quiet else status,
+            report=_report_event,
+            status=None if args.quiet else _status_printer(controller.dt),
             estop=estop,
         )
     finally:
@@ -204,8 +208,7 @@ def run_run(args: argparse.Namespace) -> int:
         hardware.close()
         if log is not None:
             log.close()
-    out = loop.summary(result, controller, paced)
-    out["hardware"] = hardware.name
+    out = {**loop.summary(result, controller, paced), "hardware": hardware.name}
     for counter in ("received", "lost", "corrupted"):
         if hasattr(hardware, counter):
             out[f"udp_{counter}"] = getattr(hardware, counter)
