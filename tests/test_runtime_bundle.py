@@ -115,3 +115,17 @@ def test_cli_export_and_refusal_to_run_a_tampered_bundle(tmp_path, capsys):
     capsys.readouterr()
     assert main(["run", "--bundle", str(tmp_path / "b"), "--hardware", "mujoco", "--seconds", "0.1"]) == 2
     assert "refusing to run" in capsys.readouterr().err
+
+
+def test_export_defaults_to_the_tuned_gait_when_it_ships(monkeypatch):
+    from hexapod_mjx.runtime.commands import default_controller_file
+
+    tuned = config.ControllerFile(config.thesis_controller().controller, config.NominalCommand(speed=0.2), {})
+    monkeypatch.setattr(config, "default_controller", lambda: tuned)
+    assert default_controller_file() is tuned
+
+    def missing():
+        raise FileNotFoundError("checkpoints/tuned_gait.json")
+
+    monkeypatch.setattr(config, "default_controller", missing)
+    assert default_controller_file() == config.thesis_controller()
