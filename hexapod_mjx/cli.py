@@ -22,6 +22,7 @@ from typing import Any
 from hexapod_mjx.eval import commands as eval_commands
 from hexapod_mjx.params import HexapodParams
 from hexapod_mjx.runtime import commands as runtime_commands
+from hexapod_mjx.training import tune_cli
 
 
 @dataclass(frozen=True)
@@ -252,27 +253,47 @@ def _run_bench(args: argparse.Namespace) -> int:
 
 # --- walk ----------------------------------------------------------------------------------------
 def _add_walk_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--gait", choices=("tripod", "wave", "ripple"), default="tripod")
+    parser.add_argument(
+        "--params",
+        default="tuned",
+        metavar="tuned|thesis|FILE",
+        help="controller parameters: the tuned default gait (checkpoints/tuned_gait.json), the "
+        "thesis defaults, or a controller file written by `hexapod tune` (default: tuned)",
+    )
+    parser.add_argument(
+        "--gait",
+        choices=("tripod", "wave", "ripple"),
+        default=None,
+        help="gait preset of the thesis controller (with --params thesis; default tripod)",
+    )
     parser.add_argument(
         "--cycle-time",
         type=positive_float_arg,
         default=None,
         metavar="S",
-        help="gait cycle t_c (default: 1 s, or the gait's shortest allowed cycle if longer: wave 1.5 s)",
+        help="gait cycle t_c (with --params thesis; default: 1 s, or the gait's shortest allowed "
+        "cycle if longer: wave 1.5 s)",
     )
-    parser.add_argument("--speed", type=float, default=0.12, metavar="M/S", help="forward speed command")
     parser.add_argument(
-        "--direction", type=float, default=0.0, metavar="RAD", help="walking heading in the body frame"
+        "--speed", type=float, default=None, metavar="M/S", help="speed command (default: the set's)"
     )
-    parser.add_argument("--yaw-rate", type=float, default=0.0, metavar="RAD/S")
+    parser.add_argument(
+        "--direction",
+        type=float,
+        default=None,
+        metavar="RAD",
+        help="heading in the body frame (default: the set's)",
+    )
+    parser.add_argument("--yaw-rate", type=float, default=None, metavar="RAD/S")
     parser.add_argument("--seconds", type=positive_float_arg, default=20.0, metavar="S")
     parser.add_argument("--batch", type=batch_sizes_arg, default=(64,), metavar="N", help="robots")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
         "--force-distribution",
         choices=("weighted", "friction"),
-        default="weighted",
-        help="stance force sharing: eq. 4.24 weighted pseudo-inverse, or friction-cone aware",
+        default=None,
+        help="stance force sharing: eq. 4.24 weighted pseudo-inverse, or friction-cone aware "
+        "(default: the set's, weighted)",
     )
     parser.add_argument("--json", metavar="FILE", help="also write the metrics to FILE")
     parser.add_argument(
@@ -280,16 +301,54 @@ def _add_walk_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def walk_controller(args: argparse.Namespace):
+    """The controller file ``hexapod walk`` runs: --params with the command-line overrides.
+
+    Raises:
+      ValueError: for --gait/--cycle-time with a tuned set (a tripod parameter set), or a
+        controller file that does not validate.
+    """
+    import dataclasses
+
+    from hexapod_mjx.controllers import config
+
+    if args.params == "thesis":
+        loaded = config.thesis_controller()
+        ctrl = dataclasses.replace(loaded.controller, gait=_walk_gait(args))
+    else:
+        if args.gait is not None or args.cycle_time is not None:
+            raise ValueError(
+                "--gait and --cycle-time change the thesis controller: use them with --params thesis"
+            )
+        loaded = (
+            config.default_controller() if args.params == "tuned" else config.load_controller(args.params)
+        )
+        ctrl = loaded.controller
+    if args.force_distribution is not None:
+        walking_params = dataclasses.replace(ctrl.walking, force_distribution=args.force_distribution)
+        ctrl = dataclasses.replace(ctrl, walking=walking_params)
+    c = loaded.command
+    command = config.NominalCommand(
+        speed=c.speed if args.speed is None else args.speed,
+        direction=c.direction if args.direction is None else args.direction,
+        yaw_rate=c.yaw_rate if args.yaw_rate is None else args.yaw_rate,
+    )
+    return config.ControllerFile(ctrl, command, loaded.metadata)
+
+
 def _run_walk(args: argparse.Namespace) -> int:
     with contextlib.redirect_stdout(sys.stderr):
-        from hexapod_mjx.controllers import walking
         from hexapod_mjx.eval.walk import Segment, walk_rollout
 
-        supervisor = walking.WalkingParams(force_distribution=args.force_distribution)
-        ctrl = walking.WalkingController(gait=_walk_gait(args), walking=supervisor)
-        vx, vy = args.speed * math.cos(args.direction), args.speed * math.sin(args.direction)
-        segment = Segment(0.0, vx=vx, vy=vy, yaw_rate=args.yaw_rate)
+        try:
+            ctrl, command, _ = walk_controller(args)
+        except (ValueError, OSError) as e:
+            print(f"hexapod walk: {e}", file=sys.stderr)
+            return 2
+        vx, vy, yaw_rate = command.velocity
+        segment = Segment(0.0, vx=vx, vy=vy, yaw_rate=yaw_rate)
         metrics, series = walk_rollout(ctrl, [segment], args.seconds, args.batch[0], args.seed)
+        metrics["params"] = args.params
         if args.plot:
             from hexapod_mjx.eval.plots import plot_walk
 
@@ -306,9 +365,10 @@ def _walk_gait(args: argparse.Namespace):
     from hexapod_mjx.controllers import gait
 
     default = gait.GaitParams()
-    cycle = args.cycle_time or max(default.cycle_time, gait.shortest_cycle_time(default, args.gait))
-    duty = float(gait.gait_preset(args.gait)[1])
-    return gait.GaitParams(pattern=args.gait, duty_factor=duty, cycle_time=cycle)
+    pattern = args.gait or "tripod"
+    cycle = args.cycle_time or max(default.cycle_time, gait.shortest_cycle_time(default, pattern))
+    duty = float(gait.gait_preset(pattern)[1])
+    return gait.GaitParams(pattern=pattern, duty_factor=duty, cycle_time=cycle)
 
 
 COMMANDS: list[Command] = [
@@ -323,9 +383,15 @@ COMMANDS: list[Command] = [
     ),
     Command(
         "walk",
-        "walk a batch of robots with the thesis controller, print metrics",
+        "walk a batch of robots with the tuned (or the thesis) controller, print metrics",
         _add_walk_arguments,
         _run_walk,
+    ),
+    Command(
+        "tune",
+        "tune the gait by vectorized rollouts (CMA-ES, OpenAI-ES or gradients through MJX)",
+        tune_cli.add_arguments,
+        tune_cli.run,
     ),
     Command(
         "eval",

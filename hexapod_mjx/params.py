@@ -582,6 +582,11 @@ class HexapodParams(Validated):
     pose: PoseParams = field(default_factory=PoseParams)
 
     @property
+    def body_length(self) -> float:
+        """Body length for speeds in body lengths per second: the 30 cm body diameter (ch. 3) [m]."""
+        return 2.0 * self.body.radius
+
+    @property
     def total_mass(self) -> float:
         """Robot mass [kg]: body + battery + six legs (9.48 kg without battery, ch. 3)."""
         return self.body.mass + self.body.battery_mass + 6 * self.leg.mass

@@ -1,0 +1,401 @@
+"""Gait tuning by vectorized rollouts: CMA-ES, OpenAI-ES or Adam on analytic gradients.
+
+One generation is one jitted function of (optimizer state, generation index): it draws that
+generation's robots (randomized physics and start poses from ``fold_in(seed, generation)``),
+evaluates the candidates on all of them at once (`objective.Objective`: population x seeds
+robots, common random numbers across candidates) and updates the optimizer
+(`training.optimizers`). Because a generation depends only on the state and its index, a run that
+is stopped and resumed from its checkpoint continues exactly as if it had not stopped.
+
+* ``cmaes``: Hansen's CMA-ES; the distribution mean is evaluated every generation with the
+  candidates (it is the recommended solution).
+* ``es``: OpenAI-ES (mirrored sampling, centred ranks, Adam on the mean).
+* ``grad``: Adam on ``jax.grad`` of the mean loss over ``grad_seeds`` robots through the MJX
+  rollout, truncated to ``RolloutConfig.window_seconds`` windows (`objective.rollout_totals`);
+  a non-finite gradient skips the step (counted).
+
+Scale-out: the robot batch is sharded over every device in ``jax.devices()`` along one mesh axis
+(``robots``) with ``jax.sharding``; XLA partitions the vmapped rollout, so one device and many
+give the same numbers. Multi-host: call ``jax.distributed.initialize()`` on every host before
+`Tuner` is built; ``jax.devices()`` is then the global device list and the same code shards over
+all hosts (each host must run the same command with the same seed).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import platform
+import subprocess
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from importlib import metadata as importlib_metadata
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from hexapod_mjx.controllers import config as controller_config
+from hexapod_mjx.params import Validated, from_dict, param, to_dict
+from hexapod_mjx.sim import HexapodSim
+from hexapod_mjx.training import optimizers as opt
+from hexapod_mjx.training.objective import (
+    Objective,
+    ObjectiveWeights,
+    RolloutConfig,
+    initial_states,
+)
+from hexapod_mjx.training.tunable import TuningSpace, concrete
+
+METHODS = ("cmaes", "es", "grad")
+CHECKPOINT_SCHEMA = 1
+VERSIONED = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "hexapod-mjx")
+
+
+@dataclass(frozen=True)
+class TuneConfig(Validated):
+    """Everything that determines a tuning run (stored in its checkpoint)."""
+
+    method: str = param("cmaes", unit="", choices=METHODS, source="chosen", why="optimizer")
+    seed: int = param(0, unit="-", lo=0, hi=2**31 - 1, source="chosen", why="all randomness of the run")
+    budget_minutes: float = param(
+        10.0, unit="min", lo=0.0, lo_open=True, source="chosen", why="wall clock incl. compilation"
+    )
+    generations: int = param(0, unit="-", lo=0, source="chosen", why="stop after this many; 0: budget only")
+    population: int = param(
+        12,
+        unit="-",
+        lo=2,
+        hi=4096,
+        source="Hansen 2016",
+        why="candidates per generation (CMA-ES 4 + 3 ln 19)",
+    )
+    seeds: int = param(4, unit="-", lo=1, hi=4096, source="chosen", why="robots per candidate")
+    sigma: float = param(
+        0.5, unit="-", lo=0.0, lo_open=True, source="chosen", why="initial step size in the unconstrained u"
+    )
+    learning_rate: float = param(
+        0.05, unit="-", lo=0.0, lo_open=True, source="chosen", why="Adam step on u (es, grad)"
+    )
+    grad_seeds: int = param(
+        16, unit="-", lo=1, hi=4096, source="chosen", why="robots per gradient step (grad)"
+    )
+    dtype: str = param(
+        "float32", unit="", choices=("float32", "float64"), source="chosen", why="rollout precision"
+    )
+    rollout: RolloutConfig = dataclasses.field(default_factory=RolloutConfig)
+    weights: ObjectiveWeights = dataclasses.field(default_factory=ObjectiveWeights)
+
+    def _check_relations(self) -> None:
+        if self.method == "es" and self.population % 2:
+            raise ValueError(f"TuneConfig.population = {self.population}; es needs an even population")
+
+
+def robots_per_generation(config: TuneConfig) -> int:
+    """Robots one generation simulates (the mean is evaluated with the CMA-ES/ES candidates)."""
+    if config.method == "grad":
+        return config.grad_seeds
+    return (config.population + 1) * config.seeds
+
+
+def _versions() -> dict[str, str]:
+    out = {}
+    for name in VERSIONED:
+        try:
+            out[name] = importlib_metadata.version(name)
+        except importlib_metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def _commit() -> str:
+    try:
+        root = Path(__file__).resolve().parent.parent
+        return subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10, check=True
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+class Tuner:
+    """A tuning run: builds the simulator, objective, optimizer and the jitted generation.
+
+    Args:
+      config: the run. space: the tuned parameters (default `TuningSpace()`).
+      devices: devices to shard the robots over (default all of ``jax.devices()``).
+    """
+
+    def __init__(self, config: TuneConfig, space: TuningSpace | None = None, devices=None):
+        self.config = config
+        self.space = space or TuningSpace()
+        dtype = jnp.float64 if config.dtype == "float64" else jnp.float32
+        self.sim = HexapodSim(self.space.base.robot, dtype)
+        self.objective = Objective(self.sim, self.space, config.weights, config.rollout)
+        self.devices = list(devices or jax.devices())
+        robots = robots_per_generation(config)
+        if robots % len(self.devices):
+            what = "grad_seeds" if config.method == "grad" else "(population + 1) * seeds"
+            raise ValueError(
+                f"TuneConfig: {what} = {robots} robots per generation must be a multiple of the "
+                f"{len(self.devices)} devices they are sharded over"
+            )
+        self.mesh = Mesh(np.array(self.devices), ("robots",))
+        self.robot_sharding = NamedSharding(self.mesh, PartitionSpec("robots"))
+        self.x0 = self.space.to_unconstrained(self.space.initial_values()).astype(dtype)
+        self._generation = jax.jit(self._generation_fn)
+
+    # --- optimizer ---------------------------------------------------------------------------
+    @property
+    def cma_params(self) -> opt.CMAParams:
+        return opt.CMAParams(popsize=self.config.population)
+
+    @property
+    def es_params(self) -> opt.ESParams:
+        c = self.config
+        return opt.ESParams(
+            popsize=c.population, sigma=c.sigma, adam=opt.AdamParams(learning_rate=c.learning_rate)
+        )
+
+    @property
+    def adam_params(self) -> opt.AdamParams:
+        return opt.AdamParams(learning_rate=self.config.learning_rate, max_grad_norm=1.0)
+
+    def init_state(self) -> Any:
+        """The optimizer state at generation 0, started at the base controller's parameters.
+
+        Its leaves get exactly the dtypes a generation returns (no weak types), so the jitted
+        generation compiles once."""
+        if self.config.method == "cmaes":
+            state = opt.cmaes_init(self.x0, self.config.sigma, self.cma_params)
+        elif self.config.method == "es":
+            state = opt.es_init(self.x0, self.es_params)
+        else:
+            state = opt.adam_init(self.x0)
+        shapes = jax.eval_shape(self._generation_fn, state, jnp.zeros((), jnp.int32))[0]
+        return self.place(jax.tree_util.tree_map(lambda x, s: jnp.asarray(x, s.dtype), state, shapes))
+
+    def place(self, state: Any) -> Any:
+        """The optimizer state replicated on the mesh, as a generation returns it (a different
+        input sharding would compile the generation again)."""
+        return jax.device_put(state, NamedSharding(self.mesh, PartitionSpec()))
+
+    @staticmethod
+    def solution(state: Any) -> jax.Array:
+        """The current recommended u: the CMA-ES / ES mean, Adam's iterate."""
+        return state.mean if hasattr(state, "mean") else state.x
+
+    # --- one generation ----------------------------------------------------------------------
+    def _starts(self, key: jax.Array, robots: int):
+        state = initial_states(self.sim, key, robots, self.config.rollout.randomize)
+        return jax.lax.with_sharding_constraint(state, self.robot_sharding)
+
+    def _generation_fn(self, state: Any, generation: jax.Array) -> tuple[Any, dict]:
+        c = self.config
+        key = jax.random.fold_in(jax.random.PRNGKey(c.seed), generation)
+        k_ask, k_env = jax.random.split(key)
+        if c.method == "grad":
+            starts = self._starts(k_env, c.grad_seeds)
+            (value, terms), grad = jax.value_and_grad(self.objective.mean_loss, has_aux=True)(
+                state.x, starts, True
+            )
+            _, new_state = opt.adam_update(state, grad, self.adam_params)
+            stats = dict(terms, best_candidate_loss=value, grad_norm=opt.global_norm(grad))
+            return new_state, stats
+        starts = self._starts(k_env, c.seeds)
+        if c.method == "cmaes":
+            candidates = opt.cmaes_ask(state, k_ask, self.cma_params)
+        else:
+            candidates, noise = opt.es_ask(state, k_ask, self.es_params)
+        everyone = jnp.concatenate([self.solution(state)[None], candidates])
+        result = self.objective.evaluate(everyone, starts, self.robot_sharding)
+        fitness = result["loss"][1:]
+        if c.method == "cmaes":
+            new_state = opt.cmaes_tell(state, candidates, fitness, self.cma_params)
+        else:
+            new_state = opt.es_tell(state, noise, fitness, self.es_params)
+        stats = {k: v[0] for k, v in result.items() if k != "loss_per_robot"}
+        stats["best_candidate_loss"] = jnp.min(fitness)
+        stats["sigma"] = new_state.sigma
+        return new_state, stats
+
+    def generation(self, state: Any, index: int) -> tuple[Any, dict[str, float]]:
+        """Runs generation `index` from `state`: (new state, the solution's terms before the step)."""
+        new_state, stats = self._generation(state, jnp.asarray(index, jnp.int32))
+        return new_state, {k: float(v) for k, v in stats.items()}
+
+    # --- evaluation on held-out robots ----------------------------------------------------------
+    def heldout(
+        self, candidates: dict[str, jax.Array], robots: int, seconds: float, key: int = 10_000
+    ) -> dict[str, dict[str, float]]:
+        """Each named u on `robots` randomized robots never used in tuning (a different key
+        stream: ``PRNGKey(key)``, not ``fold_in(seed, g)``), ``seconds`` long, common random
+        numbers across the candidates. Returns name -> {term: mean, ``<term>_std``, falls}."""
+        rollout = dataclasses.replace(self.config.rollout, seconds=seconds, settle_seconds=2.0)
+        objective = Objective(self.sim, self.space, self.config.weights, rollout)
+        names = list(candidates)
+        u = jnp.stack([jnp.asarray(candidates[n], self.sim.dtype) for n in names])
+        starts = initial_states(self.sim, jax.random.PRNGKey(key), robots, rollout.randomize)
+        pop = len(names)
+        tiled = jax.tree_util.tree_map(lambda x: jnp.tile(x, (pop,) + (1,) * (x.ndim - 1)), starts)
+        terms = jax.jit(objective.robot_terms)(jnp.repeat(u, robots, axis=0), tiled)
+        out = {}
+        for i, name in enumerate(names):
+            sel = {k: np.asarray(v).reshape(pop, robots)[i] for k, v in terms.items()}
+            ok = sel["fallen"] < 0.5
+            row: dict[str, float] = {"robots": robots, "seconds": seconds, "falls": int((~ok).sum())}
+            for k, v in sel.items():
+                row[k] = float(v.mean())
+                row[f"{k}_std"] = float(v.std())
+            row["tilt_max_all"] = float(sel["tilt_max"].max())
+            out[name] = row
+        return out
+
+
+# --- checkpoints ---------------------------------------------------------------------------------
+def save_checkpoint(run_dir: Path, tuner: Tuner, state: Any, generation: int, elapsed: float, history: list):
+    """Writes the optimizer state (exact, .npz), the history and the metadata of a run."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    leaves = jax.tree_util.tree_leaves(state)
+    tmp = run_dir / "state.tmp.npz"
+    np.savez(tmp, *[np.asarray(x) for x in leaves])
+    os.replace(tmp, run_dir / "state.npz")
+    meta = {
+        "schema": CHECKPOINT_SCHEMA,
+        "config": to_dict(tuner.config),
+        "generation": generation,
+        "elapsed_seconds": elapsed,
+        "devices": len(tuner.devices),
+        "labels": tuner.space.labels(),
+        "versions": _versions(),
+        "commit": _commit(),
+        "machine": platform.platform(),
+    }
+    (run_dir / "meta.tmp.json").write_text(json.dumps(meta, indent=2) + "\n")
+    os.replace(run_dir / "meta.tmp.json", run_dir / "meta.json")
+    (run_dir / "history.tmp.json").write_text(json.dumps(history) + "\n")
+    os.replace(run_dir / "history.tmp.json", run_dir / "history.json")
+
+
+def load_checkpoint(run_dir: Path) -> tuple[TuneConfig, dict, list, list[np.ndarray]]:
+    """(config, metadata, history, state leaves) of a run directory.
+
+    Raises:
+      ValueError: when the directory holds no checkpoint or one of another schema.
+    """
+    meta_path = run_dir / "meta.json"
+    if not meta_path.exists():
+        raise ValueError(f"--resume {run_dir}: no meta.json there; not a tuning checkpoint")
+    meta = json.loads(meta_path.read_text())
+    if meta.get("schema") != CHECKPOINT_SCHEMA:
+        raise ValueError(
+            f"{meta_path}: schema {meta.get('schema')!r}; this version reads {CHECKPOINT_SCHEMA}"
+        )
+    config = from_dict(TuneConfig, meta["config"])
+    history = json.loads((run_dir / "history.json").read_text())
+    with np.load(run_dir / "state.npz") as z:
+        leaves = [z[f"arr_{i}"] for i in range(len(z.files))]
+    return config, meta, history, leaves
+
+
+def restore_state(tuner: Tuner, leaves: list[np.ndarray]) -> Any:
+    """The optimizer state from saved leaves (structure from a fresh state of the same config)."""
+    template = tuner.init_state()
+    treedef = jax.tree_util.tree_structure(template)
+    if treedef.num_leaves != len(leaves):
+        raise ValueError("checkpoint state does not match the configured method")
+    typed = [
+        jnp.asarray(x, t.dtype) for x, t in zip(leaves, jax.tree_util.tree_leaves(template), strict=True)
+    ]
+    return tuner.place(jax.tree_util.tree_unflatten(treedef, typed))
+
+
+# --- the run -------------------------------------------------------------------------------------
+def run(
+    config: TuneConfig,
+    run_dir: Path,
+    resume: bool = False,
+    progress: Callable[[dict], None] | None = None,
+    tensorboard: bool = True,
+    space: TuningSpace | None = None,
+) -> dict[str, Any]:
+    """Tunes until the budget or the generation count is reached, checkpointing every generation.
+
+    Args:
+      config: the run (ignored when resuming: the checkpoint's config is used).
+      run_dir: checkpoint directory (``checkpoints/<run>``).
+      resume: continue the run in `run_dir`.
+      progress: called with each generation's record.
+      tensorboard: write TensorBoard scalars to ``run_dir/tensorboard``.
+
+    Returns:
+      A summary: config, generations, evaluations (robot rollouts), wall time, the solution's
+      u and parameter values, and the history of per-generation records.
+    """
+    start = time.perf_counter()
+    history: list[dict] = []
+    elapsed_before = 0.0
+    if resume:
+        config, meta, history, leaves = load_checkpoint(run_dir)
+        tuner = Tuner(config, space)
+        state = restore_state(tuner, leaves)
+        generation, elapsed_before = int(meta["generation"]), float(meta["elapsed_seconds"])
+    else:
+        tuner = Tuner(config, space)
+        state, generation = tuner.init_state(), 0
+    writer = _tensorboard(run_dir) if tensorboard else None
+    budget = config.budget_minutes * 60.0
+    robots = robots_per_generation(config)
+    while True:
+        elapsed = elapsed_before + time.perf_counter() - start
+        if config.generations and generation >= config.generations:
+            break
+        if elapsed >= budget:
+            break
+        state, stats = tuner.generation(state, generation)
+        generation += 1
+        elapsed = elapsed_before + time.perf_counter() - start
+        record = {"generation": generation, "elapsed_seconds": elapsed, "evaluations": generation * robots}
+        record.update(stats)
+        history.append(record)
+        save_checkpoint(run_dir, tuner, state, generation, elapsed, history)
+        if writer is not None:
+            for k, v in record.items():
+                if k != "generation" and math.isfinite(v):
+                    writer.add_scalar(f"tune/{k}", v, generation)
+            writer.flush()
+        if progress is not None:
+            progress(record)
+    if writer is not None:
+        writer.close()
+    u = np.asarray(tuner.solution(state), float)
+    values = tuner.space.from_unconstrained(jnp.asarray(u))
+    return {
+        "config": to_dict(config),
+        "generations": generation,
+        "evaluations": generation * robots,
+        "wall_seconds": elapsed_before + time.perf_counter() - start,
+        "u": u.tolist(),
+        "values": tuner.space.describe(concrete(values)),
+        "history": history,
+        "tuner": tuner,
+    }
+
+
+def _tensorboard(run_dir: Path):
+    from tensorboardX import SummaryWriter
+
+    return SummaryWriter(str(run_dir / "tensorboard"))
+
+
+def save_solution(path: Path, tuner: Tuner, u: np.ndarray, metadata: dict[str, Any]) -> None:
+    """Writes a controller file (`controllers.config`) of the tuned parameter set u."""
+    values = concrete(tuner.space.from_unconstrained(jnp.asarray(u)))
+    ctrl = tuner.space.controller(values)
+    controller_config.save_controller(path, ctrl, tuner.space.command(values), metadata)

@@ -1,0 +1,172 @@
+"""``hexapod tune``: tune the gait, show progress, checkpoint, and compare with the thesis defaults.
+
+    hexapod tune --method cmaes --budget-minutes 10 --seed 0 [--json tune.json]
+    hexapod tune --resume checkpoints/tune-cmaes-s0        (continues a stopped run exactly)
+
+Each generation is checkpointed in the run directory (``checkpoints/tune-<method>-s<seed>`` by
+default: ``state.npz``, ``meta.json`` with config, seeds, versions and commit, ``history.json``,
+TensorBoard scalars in ``tensorboard/``). At the end the solution and the thesis defaults are
+evaluated side by side on held-out randomized robots (a key stream tuning never uses), and the
+solution is written as a controller file (``tuned_gait.json``) that ``hexapod walk --params``
+walks.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+DEFAULT_ROOT = Path("checkpoints")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``hexapod tune``."""
+    from hexapod_mjx.cli import positive_float_arg
+
+    parser.add_argument("--method", choices=("cmaes", "es", "grad"), default="cmaes")
+    parser.add_argument("--budget-minutes", type=positive_float_arg, default=10.0, metavar="M")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--generations", type=int, default=0, metavar="N", help="stop after N (0: budget)")
+    parser.add_argument("--population", type=int, default=None, metavar="N", help="candidates (cmaes, es)")
+    parser.add_argument("--seeds", type=int, default=None, metavar="N", help="robots per candidate")
+    parser.add_argument("--grad-seeds", type=int, default=None, metavar="N", help="robots per step (grad)")
+    parser.add_argument("--rollout-seconds", type=positive_float_arg, default=None, metavar="S")
+    parser.add_argument("--dtype", choices=("float32", "float64"), default="float32")
+    parser.add_argument(
+        "--run-dir", metavar="DIR", help="checkpoint directory (default checkpoints/tune-...)"
+    )
+    parser.add_argument("--resume", metavar="DIR", help="continue the run checkpointed in DIR")
+    parser.add_argument("--heldout-robots", type=int, default=32, metavar="N")
+    parser.add_argument("--heldout-seconds", type=positive_float_arg, default=10.0, metavar="S")
+    parser.add_argument("--no-tensorboard", action="store_true")
+    parser.add_argument("--json", metavar="FILE", help="also write the summary to FILE")
+
+
+def config_from_args(args: argparse.Namespace):
+    """The `TuneConfig` of the command line (range errors name the option's field)."""
+    import dataclasses
+
+    from hexapod_mjx.training.tune import TuneConfig
+
+    fields: dict[str, Any] = dict(
+        method=args.method,
+        seed=args.seed,
+        budget_minutes=args.budget_minutes,
+        generations=args.generations,
+        dtype=args.dtype,
+    )
+    for name in ("population", "seeds", "grad_seeds"):
+        if getattr(args, name) is not None:
+            fields[name] = getattr(args, name)
+    config = TuneConfig(**fields)
+    if args.rollout_seconds is not None:
+        rollout = dataclasses.replace(config.rollout, seconds=args.rollout_seconds)
+        config = dataclasses.replace(config, rollout=rollout)
+    return config
+
+
+class _Progress:
+    """Generation, objective, speed and CoT: a rich progress bar on a terminal, lines otherwise."""
+
+    def __init__(self, budget_seconds: float, method: str):
+        from rich.console import Console
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+        self.console = Console(stderr=True)
+        self.live = self.console.is_terminal
+        self.progress = Progress(
+            TextColumn(f"[bold]tune {method}"),
+            BarColumn(),
+            TextColumn("{task.fields[info]}"),
+            TimeElapsedColumn(),
+            console=self.console,
+            disable=not self.live,
+        )
+        self.task = self.progress.add_task("tune", total=budget_seconds, info="compiling ...")
+        self.best = float("inf")
+
+    def __enter__(self):
+        self.progress.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        self.progress.__exit__(*exc)
+
+    def __call__(self, record: dict) -> None:
+        self.best = min(self.best, record["loss"])
+        info = (
+            f"gen {record['generation']}  loss {record['loss']:.3f} (best {self.best:.3f})  "
+            f"speed {record['speed']:.3f} m/s  CoT {record['cost_of_transport']:.2f}  "
+            f"falls {record['fallen']:.2f}"
+        )
+        self.progress.update(self.task, completed=record["elapsed_seconds"], info=info)
+        if not self.live:
+            print(f"[tune] {record['elapsed_seconds']:7.1f} s  {info}", file=sys.stderr, flush=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Runs ``hexapod tune``; prints the JSON summary to stdout."""
+    with contextlib.redirect_stdout(sys.stderr):
+        from hexapod_mjx.training import tune
+
+        if args.resume:
+            run_dir = Path(args.resume)
+            config = tune.load_checkpoint(run_dir)[0]
+        else:
+            config = config_from_args(args)
+            run_dir = (
+                Path(args.run_dir) if args.run_dir else DEFAULT_ROOT / f"tune-{config.method}-s{config.seed}"
+            )
+        with _Progress(config.budget_minutes * 60.0, config.method) as progress:
+            result = tune.run(
+                config,
+                run_dir,
+                resume=bool(args.resume),
+                progress=progress,
+                tensorboard=not args.no_tensorboard,
+            )
+        tuner = result.pop("tuner")
+        print("[tune] held-out evaluation ...", file=sys.stderr, flush=True)
+        heldout = tuner.heldout(
+            {"thesis": tuner.x0, "tuned": result["u"]}, args.heldout_robots, args.heldout_seconds
+        )
+        summary = summarize(result, heldout, tuner)
+        tune.save_solution(run_dir / "tuned_gait.json", tuner, result["u"], summary["metadata"])
+    text = json.dumps(summary, indent=2) + "\n"
+    sys.stdout.write(text)
+    if args.json:
+        Path(args.json).write_text(text)
+    return 0
+
+
+def summarize(result: dict, heldout: dict, tuner) -> dict:
+    """The JSON summary: run facts, the tuned values, held-out thesis vs tuned and their ratios."""
+    thesis, tuned = heldout["thesis"], heldout["tuned"]
+    body_length = tuner.sim.params.body_length
+    facts = {
+        "method": result["config"]["method"],
+        "seed": result["config"]["seed"],
+        "generations": result["generations"],
+        "evaluations": result["evaluations"],
+        "wall_seconds": result["wall_seconds"],
+        "final_loss": result["history"][-1]["loss"] if result["history"] else None,
+    }
+    comparison = {
+        "speed_ratio": tuned["speed"] / thesis["speed"] if thesis["speed"] > 0 else None,
+        "cost_of_transport_ratio": tuned["cost_of_transport"] / thesis["cost_of_transport"],
+        "tuned_speed_body_lengths_per_s": tuned["speed"] / body_length,
+        "body_length_m": body_length,
+    }
+    return {
+        **facts,
+        "values": result["values"],
+        "heldout": heldout,
+        "comparison": comparison,
+        "config": result["config"],
+        "history": result["history"],
+        "metadata": {**facts, "heldout": heldout, "comparison": comparison},
+    }
