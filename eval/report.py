@@ -78,10 +78,13 @@ def _top_speed(s: Summary) -> tuple[str, dict | None]:
 
 
 def reference_rows(s: Summary) -> list[tuple[str, str, str, str]]:
-    """(quantity, reference figure, its source, ours) rows for one controller's summary."""
-    top_name, _ = _top_speed(s)
+    """(quantity, reference figure, its source, ours) rows for one controller's summary; "not
+    run" where the controller's battery lacks the scenario (--quick, or the runtime's nominal walk
+    only)."""
+    sweep = any(n.startswith("speed_") for n in s)  # without it: no top speed, no cheapest CoT
+    top_name = _top_speed(s)[0] if sweep else ""
     no_ff = _get(s, "no_feedforward", "swing_tracking_error_rad")
-    cot = {n: _get(s, n, "cot_electrical") for n in s if n.startswith("speed_") or n == "nominal"}
+    cot = {n: _get(s, n, "cot_electrical") for n in s if sweep and (n.startswith("speed_") or n == "nominal")}
     cheapest = min((n for n in cot if cot[n] and cot[n]["n"]), key=lambda n: cot[n]["mean"], default="")
     return [
         (
@@ -100,7 +103,7 @@ def reference_rows(s: Summary) -> list[tuple[str, str, str, str]]:
             "joint tracking error, feedback only (rad)",
             "0.033 mean |e|",
             "thesis Fig. 7.5 (0.5 Hz swing trajectory)",
-            f"{fmt(no_ff)} (swing legs, no_feedforward)" if no_ff else "not run (--quick)",
+            f"{fmt(no_ff)} (swing legs, no_feedforward)" if no_ff else "not run",
         ),
         (
             "joint tracking error, with feedforward (rad)",
@@ -112,27 +115,29 @@ def reference_rows(s: Summary) -> list[tuple[str, str, str, str]]:
             "top speed (m/s)",
             "0.75 theoretical; RHex 0.55",
             "thesis ch. 3 (actuator limits); RHex, IJRR 2001",
-            f"{fmt(_get(s, top_name, 'speed_mps'))} ({top_name}, fastest with every robot standing)",
+            f"{fmt(_get(s, top_name, 'speed_mps'))} ({top_name}, fastest with every robot standing)"
+            if top_name
+            else "not run",
         ),
         (
             "speed (body lengths/s)",
             "RHex about 1; static hexapods 0.1-0.22",
             "RHex, IJRR 2001; multi-DOF hexapods of that era",
-            f"{fmt(_get(s, 'nominal', 'speed_body_lengths_per_s'))} nominal, "
-            f"{fmt(_get(s, top_name, 'speed_body_lengths_per_s'))} top",
+            f"{fmt(_get(s, 'nominal', 'speed_body_lengths_per_s'))} nominal"
+            + (f", {fmt(_get(s, top_name, 'speed_body_lengths_per_s'))} top" if top_name else ""),
         ),
         (
             "Froude number v^2 / (g h)",
             "walk-run transition about 0.4",
             "thesis ch. 3",
-            f"{fmt(_get(s, top_name, 'froude'))} at top speed",
+            f"{fmt(_get(s, top_name, 'froude'))} at top speed" if top_name else "not run",
         ),
         (
             "cost of transport (electrical, I^2 R included)",
             "MIT Cheetah 0.5, iSprawl 1.7, BigDog 15",
             "published landmarks",
-            f"{fmt(_get(s, 'nominal', 'cot_electrical'))} nominal, "
-            f"{fmt(cot.get(cheapest))} lowest ({cheapest})",
+            f"{fmt(_get(s, 'nominal', 'cot_electrical'))} nominal"
+            + (f", {fmt(cot.get(cheapest))} lowest ({cheapest})" if cheapest else ""),
         ),
     ]
 

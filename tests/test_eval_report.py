@@ -228,3 +228,23 @@ def test_pushes_meet_the_gait_at_random_phases():
     assert np.ptp(phases) > 0.5  # spread over the gait cycle, not one phase
     quiet = battery.push_forces(battery.Scenario("n", "", (Segment(0.0),)), 2500, 8, dt, cycle, 3)
     assert not quiet.any()
+
+
+def test_eval_options_are_checked_with_the_allowed_values(capsys):
+    from hexapod_mjx import cli
+
+    parser = cli.build_parser()
+    for argv, message in (
+        (
+            ["--controllers", "foo"],
+            "unknown controller 'foo'; allowed: a comma-separated list of default, tuned",
+        ),
+        (["--controllers", "default,default"], "default given more than once"),
+        (["--dpi", "10"], "--dpi: 10: allowed range 30 to 300"),
+        (["--gif-seconds", "x"], "--gif-seconds: 'x' is not a number"),
+    ):
+        with pytest.raises(SystemExit):
+            parser.parse_args(["eval", *argv])
+        assert message in capsys.readouterr().err
+    args = parser.parse_args(["eval", "--controllers", "default, gait.json", "--quick"])
+    assert args.controllers == ["default", "gait.json"] and args.quick
