@@ -31,6 +31,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from hexapod_mjx import frames
+from hexapod_mjx.memo import numpy_constant
 from hexapod_mjx.params import HexapodParams, Validated, param
 
 _SEQUENCE = (0.0, 4 / 6, 1 / 6, 3 / 6, 5 / 6, 2 / 6)  # swing order 1,3,6,4,2,5: no neighbours in turn
@@ -253,6 +254,7 @@ def gait_step(
     )
 
 
+@numpy_constant
 def nominal_foot_positions(robot_params: HexapodParams, xp: Any = np) -> Any:
     """Home foot centres p_k in the body frame (6, 3): radius zeta_r, height zeta_z (eq. 5.5-5.7)."""
     home = robot_params.home_foot_target(xp)

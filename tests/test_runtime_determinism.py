@@ -174,6 +174,7 @@ def test_memoized_numpy_constants_are_exact_read_only_and_bypassed_under_jax(mon
         (frames, "leg_root_positions"),
         (joint_control, "per_joint"),
         (joint_control, "controller_biquad"),
+        (gait, "nominal_foot_positions"),
     ):
         monkeypatch.setattr(module, name, getattr(module, name).__wrapped__)
     assert np.array_equal(cached, currents())
