@@ -12,9 +12,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hexapod_mjx.controllers import config, gait, walking
+from hexapod_mjx.controllers import config, gait, residual, walking
 from hexapod_mjx.runtime import bundle as B
-from hexapod_mjx.runtime.bringup import Stage, stage_at
+from hexapod_mjx.runtime.bringup import Stage, residual_fade, stage_at
 from hexapod_mjx.runtime.controller import RuntimeController
 from hexapod_mjx.runtime.hardware import joint_angles, motor_angles
 from hexapod_mjx.runtime.loop import run_loop
@@ -37,6 +37,26 @@ def recorded(tmp_path_factory) -> tuple[pathlib.Path, pathlib.Path]:
     result = run_loop(hardware, controller, int(SECONDS / controller.dt), paced=False, log=log)
     log.close()
     assert result.faults == 0 and result.end == "time"
+    return path, root / "run.log"
+
+
+@pytest.fixture(scope="module")
+def recorded_with_policy(tmp_path_factory) -> tuple[pathlib.Path, pathlib.Path]:
+    """The same with a random residual MLP in the bundle (faded in while walking)."""
+    from hexapod_mjx.runtime.benchmarks import random_policy_onnx
+
+    root = tmp_path_factory.mktemp("runtime_policy")
+    onnx = random_policy_onnx(root / "policy.onnx", hidden=(32,))
+    path = B.export_bundle(
+        root / "bundle", config.thesis_controller(), policy_onnx=onnx, policy_scales=B.PolicyScales(0.02, 0.3)
+    )
+    controller = RuntimeController(B.load_bundle(path))
+    hardware = MujocoHardware(controller.robot, seed=4)
+    hardware.open()
+    log = TickLog(root / "run.log", {"backend": "mujoco"})
+    result = run_loop(hardware, controller, int(SECONDS / controller.dt), paced=False, log=log)
+    log.close()
+    assert result.faults == 0
     return path, root / "run.log"
 
 
@@ -94,9 +114,11 @@ def test_replay_in_another_process_is_bit_identical(recorded, tmp_path):
     assert np.array_equal(replayed["controller_current"], original["controller_current"])
 
 
-def test_numpy_runtime_equals_the_jax_controller_in_float64(recorded):
-    """The recorded walking ticks through jitted JAX `walking_step` (float64): currents to 1e-9."""
-    bundle_path, log_path = recorded
+@pytest.mark.parametrize("recording", ["recorded", "recorded_with_policy"])
+def test_numpy_runtime_equals_the_jax_controller_in_float64(recording, request):
+    """The recorded walking ticks (and the policy's residual, when the bundle has one) through
+    jitted JAX `walking_step` in float64: the currents agree to 1e-9."""
+    bundle_path, log_path = request.getfixturevalue(recording)
     bundle = B.load_bundle(bundle_path)
     ctrl, robot = bundle.controller.controller, bundle.controller.controller.robot
     _, rec = read_log(log_path)
@@ -115,21 +137,27 @@ def test_numpy_runtime_equals_the_jax_controller_in_float64(recorded):
         jnp.asarray(rec["gyro"][walk]),
         jnp.asarray(rec["roll_pitch"][walk]),
     )
+    fade = np.array([residual_fade(k * dt, bundle.bringup) for k in walk])
+    action = jnp.asarray(fade[:, None] * rec["action"][walk])
+    scales = bundle.policy_scales
 
     @jax.jit
-    def run(meas, command):
+    def run(meas, command, action):
         def body(state, x):
+            correction = None if scales is None else residual.residual_from_action(x[2], *scales)
             state, current, _ = walking.walking_step(
-                state, walking.Measurements(*x[0]), gait.GaitCommand(*x[1]), ctrl, jnp
+                state, walking.Measurements(*x[0]), gait.GaitCommand(*x[1]), ctrl, jnp, correction
             )
             return state, current
 
-        return jax.lax.scan(body, walking.init_walking(ctrl, jnp), (tuple(meas), tuple(command)))[1]
+        xs = (tuple(meas), tuple(command), action)
+        return jax.lax.scan(body, walking.init_walking(ctrl, jnp), xs)[1]
 
-    current = np.asarray(run(meas, command))
+    current = np.asarray(run(meas, command, action))
     assert current.dtype == np.float64
     expected = rec["controller_current"][walk]
     assert np.abs(expected).max() > 0.5
+    assert (scales is None) == (not rec["action"][walk].any())  # the policy acted when present
     assert np.abs(current - expected).max() < 1e-9
 
 

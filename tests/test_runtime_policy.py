@@ -1,5 +1,6 @@
-"""The residual-policy path: an rsl-rl-layout MLP (normalizer baked in) exported to ONNX, carried
-by the bundle, evaluated in NumPy equal to onnxruntime to 1e-6, and run deterministically."""
+"""The residual-policy path: an rsl-rl-layout MLP (normalizer baked in, `random_policy_onnx`)
+exported to ONNX, carried by the bundle, evaluated in NumPy equal to onnxruntime to 1e-6, and run
+deterministically."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import torch
 
 from hexapod_mjx.controllers import config, residual
 from hexapod_mjx.runtime import bundle as B
+from hexapod_mjx.runtime.benchmarks import random_policy_onnx
 from hexapod_mjx.runtime.bringup import Stage
 from hexapod_mjx.runtime.controller import RuntimeController
 from hexapod_mjx.runtime.loop import run_loop
@@ -22,44 +24,10 @@ OBS, ACT = residual.observation_size(), 36
 SCALES = B.PolicyScales(foot_offset=0.02, current=0.3)
 
 
-class Normalizer(torch.nn.Module):
-    """rsl-rl's EmpiricalNormalization at inference: (x - mean) / (std + eps)."""
-
-    def __init__(self, mean: torch.Tensor, std: torch.Tensor, eps: float = 1e-2) -> None:
-        super().__init__()
-        self.register_buffer("mean", mean)
-        self.register_buffer("std", std)
-        self.eps = eps
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return (x - self.mean) / (self.std + self.eps)
-
-
 @pytest.fixture(scope="module")
 def onnx_policy(tmp_path_factory):
-    torch.manual_seed(0)
-    mean, std = 0.1 * torch.randn(OBS), 0.5 + torch.rand(OBS)
-    model = torch.nn.Sequential(
-        Normalizer(mean, std),
-        torch.nn.Linear(OBS, 64),
-        torch.nn.ELU(),
-        torch.nn.Linear(64, 64),
-        torch.nn.ELU(),
-        torch.nn.Linear(64, ACT),
-    )
-    with torch.no_grad():
-        model[-1].weight.mul_(0.05)  # a small residual, as a fresh actor's
-    model.eval()
-    path = tmp_path_factory.mktemp("policy") / "policy.onnx"
-    torch.onnx.export(
-        model,
-        (torch.zeros(1, OBS),),
-        str(path),
-        opset_version=18,
-        input_names=["obs"],
-        output_names=["actions"],
-    )
-    return path, (mean.numpy().astype(np.float64), std.numpy().astype(np.float64))
+    path = random_policy_onnx(tmp_path_factory.mktemp("policy") / "policy.onnx", hidden=(64, 64))
+    return path
 
 
 @pytest.fixture(scope="module")
@@ -67,7 +35,7 @@ def policy_bundle(onnx_policy, tmp_path_factory):
     path = B.export_bundle(
         tmp_path_factory.mktemp("b") / "bundle",
         config.thesis_controller(),
-        policy_onnx=onnx_policy[0],
+        policy_onnx=onnx_policy,
         policy_scales=SCALES,
     )
     return B.load_bundle(path)
@@ -84,8 +52,9 @@ def test_bundle_carries_the_policy_and_its_layout(policy_bundle):
     ]
 
 
-def test_numpy_policy_equals_onnxruntime(policy_bundle, onnx_policy):
-    mean, std = onnx_policy[1]
+def test_numpy_policy_equals_onnxruntime(policy_bundle):
+    mean, std_eps = (op.constant for op in policy_bundle.policy[:2])  # the baked-in normalizer
+    std = std_eps - 1e-2
     rng = np.random.default_rng(0)
     obs = mean + 3 * std * rng.standard_normal((256, OBS))  # well into the ELU's negative side too
     session = onnxruntime.InferenceSession(str(policy_bundle.path / B.POLICY_ONNX))
@@ -98,7 +67,7 @@ def test_numpy_policy_equals_onnxruntime(policy_bundle, onnx_policy):
 
 def test_policy_without_scales_or_wrong_size_is_refused(onnx_policy, tmp_path):
     with pytest.raises(ValueError, match="policy_scales are required"):
-        B.export_bundle(tmp_path / "a", config.thesis_controller(), policy_onnx=onnx_policy[0])
+        B.export_bundle(tmp_path / "a", config.thesis_controller(), policy_onnx=onnx_policy)
     small = torch.nn.Sequential(torch.nn.Linear(10, 36)).eval()
     torch.onnx.export(small, (torch.zeros(1, 10),), str(tmp_path / "small.onnx"), opset_version=18)
     with pytest.raises(ValueError, match="maps 10 -> 36; the residual task needs 118 -> 36"):

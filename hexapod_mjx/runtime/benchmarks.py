@@ -6,10 +6,11 @@
 ``tick``: the update of one tick (`loop.LoopResult.compute_ns`: counts to angles, supervisor,
 controller, command limit) on the `mujoco` backend, free-running, in the walking stage, for the
 bundle as exported and for the same bundle with a residual MLP (118-256-128-36, ELU, normalizer,
-the rsl-rl layout, random weights), and the same at 1 kHz (``ctrl_dt = sim_dt = 1 ms``), paced, with
-its overruns. ``sim2sim``: the bundle walks on the `mujoco` backend in-process and over `udp`
-against ``hexapod hw-sim`` in another process, one run per seed, against `eval.walk.walk_rollout` in
-MJX for the same controller, command and number of robots (speed after the first gait cycle).
+the rsl-rl layout, random weights: `random_policy_onnx`), and the same at 1 kHz
+(``ctrl_dt = sim_dt = 1 ms``), paced, with its overruns. ``sim2sim``: the bundle walks on the
+`mujoco` backend in-process and over `udp` against ``hexapod hw-sim`` in another process, one run
+per seed, against `eval.walk.walk_rollout` in MJX for the same controller, command and number of
+robots (speed after the first gait cycle; falls by `envs.task.fallen`).
 """
 
 from __future__ import annotations
@@ -46,15 +47,27 @@ def _machine() -> dict[str, Any]:
     }
 
 
-def _random_policy(path: Path, hidden: tuple[int, ...] = (256, 128)) -> Path:
-    """An rsl-rl-layout actor with random weights as ONNX (needs torch; export side only)."""
+def random_policy_onnx(path: Path, hidden: tuple[int, ...] = (256, 128), seed: int = 0) -> Path:
+    """An actor in the layout rsl-rl exports (its empirical normalizer ``(x - mean) / (std + eps)``
+    baked in, then Linear + ELU layers, 118 -> 36) with random weights, the normalizer's mean and
+    std random too, and a small output layer, written as ONNX (needs torch; export side only)."""
     import torch
 
     from hexapod_mjx.controllers import residual
 
-    torch.manual_seed(0)
+    class Normalizer(torch.nn.Module):
+        def __init__(self, mean: torch.Tensor, std: torch.Tensor, eps: float = 1e-2) -> None:
+            super().__init__()
+            self.register_buffer("mean", mean)
+            self.register_buffer("std", std)
+            self.eps = eps
+
+        def forward(self, x: torch.Tensor) -> torch.Tensor:
+            return (x - self.mean) / (self.std + self.eps)
+
+    torch.manual_seed(seed)
     n_obs = residual.observation_size()
-    layers: list[torch.nn.Module] = []
+    layers: list[torch.nn.Module] = [Normalizer(0.1 * torch.randn(n_obs), 0.5 + torch.rand(n_obs))]
     size = n_obs
     for h in hidden:
         layers += [torch.nn.Linear(size, h), torch.nn.ELU()]
@@ -62,8 +75,15 @@ def _random_policy(path: Path, hidden: tuple[int, ...] = (256, 128)) -> Path:
     layers.append(torch.nn.Linear(size, 36))
     model = torch.nn.Sequential(*layers).eval()
     with torch.no_grad():
-        layers[-1].weight.mul_(0.05)
-    torch.onnx.export(model, (torch.zeros(1, n_obs),), str(path), opset_version=18, input_names=["obs"])
+        layers[-1].weight.mul_(0.05)  # a small residual, as a fresh actor's
+    torch.onnx.export(
+        model,
+        (torch.zeros(1, n_obs),),
+        str(path),
+        opset_version=18,
+        input_names=["obs"],
+        output_names=["actions"],
+    )
     return path
 
 
@@ -95,7 +115,7 @@ def tick_benchmark(seconds: float) -> dict[str, Any]:
     fast = base._replace(controller=dataclasses.replace(base.controller, robot=fast_robot))
     results: dict[str, Any] = {"machine": _machine(), "runs": []}
     with tempfile.TemporaryDirectory() as tmp:
-        onnx = _random_policy(Path(tmp) / "policy.onnx")
+        onnx = random_policy_onnx(Path(tmp) / "policy.onnx")
         scales = B.PolicyScales(0.02, 0.3)
         for name, cf in (("bundle rate", base), ("1 kHz", fast)):
             for with_policy in (False, True):
