@@ -25,19 +25,25 @@ from hexapod_mjx.runtime.tick_log import TickLog, read_log
 SECONDS = 3.0  # bring-up 1.52 s, then 1.5 s of walking
 
 
-@pytest.fixture(scope="module")
-def recorded(tmp_path_factory) -> tuple[pathlib.Path, pathlib.Path]:
-    """A bundle of the thesis controller and the log of a mujoco run of it."""
-    root = tmp_path_factory.mktemp("runtime")
-    path = B.export_bundle(root / "bundle", config.thesis_controller())
-    controller = RuntimeController(B.load_bundle(path))
-    hardware = MujocoHardware(controller.robot, seed=3)
+def _record(bundle_path: pathlib.Path, seed: int) -> tuple[pathlib.Path, pathlib.Path]:
+    """Runs a bundle on the mujoco backend for `SECONDS`, logging every tick next to the bundle."""
+    controller = RuntimeController(B.load_bundle(bundle_path))
+    hardware = MujocoHardware(controller.robot, seed=seed)
     hardware.open()
-    log = TickLog(root / "run.log", {"backend": "mujoco"})
+    log_path = bundle_path.parent / "run.log"
+    log = TickLog(log_path, {"backend": "mujoco"})
     result = run_loop(hardware, controller, int(SECONDS / controller.dt), paced=False, log=log)
     log.close()
     assert result.faults == 0 and result.end == "time"
-    return path, root / "run.log"
+    return bundle_path, log_path
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory) -> tuple[pathlib.Path, pathlib.Path]:
+    """A bundle of the thesis controller and the log of a mujoco run of it."""
+    return _record(
+        B.export_bundle(tmp_path_factory.mktemp("runtime") / "bundle", config.thesis_controller()), 3
+    )
 
 
 @pytest.fixture(scope="module")
@@ -47,17 +53,11 @@ def recorded_with_policy(tmp_path_factory) -> tuple[pathlib.Path, pathlib.Path]:
 
     root = tmp_path_factory.mktemp("runtime_policy")
     onnx = random_policy_onnx(root / "policy.onnx", hidden=(32,))
+    scales = B.PolicyScales(0.02, 0.3)
     path = B.export_bundle(
-        root / "bundle", config.thesis_controller(), policy_onnx=onnx, policy_scales=B.PolicyScales(0.02, 0.3)
+        root / "bundle", config.thesis_controller(), policy_onnx=onnx, policy_scales=scales
     )
-    controller = RuntimeController(B.load_bundle(path))
-    hardware = MujocoHardware(controller.robot, seed=4)
-    hardware.open()
-    log = TickLog(root / "run.log", {"backend": "mujoco"})
-    result = run_loop(hardware, controller, int(SECONDS / controller.dt), paced=False, log=log)
-    log.close()
-    assert result.faults == 0
-    return path, root / "run.log"
+    return _record(path, 4)
 
 
 def _replay(bundle_path: pathlib.Path, log_path: pathlib.Path) -> np.ndarray:
