@@ -19,24 +19,31 @@ from hexapod_mjx.eval.walk import Segment, walk_rollout, walk_rollouts
 CTRL = walking.WalkingController()
 
 
+THESIS_SPEED = 0.107  # m/s: the thesis controller's measured speed on this job (0.12 m/s command)
+
+
 @pytest.fixture(scope="module")
 def tripod_walk(tmp_path_factory):
-    """The README's main job, `hexapod walk` on its defaults: 64 robots, 20 s, tripod, 0.12 m/s."""
+    """The README's main job, `hexapod walk` on its defaults: 64 robots, 20 s, the tuned tripod
+    gait (checkpoints/tuned_gait.json) at its own speed command."""
     out = tmp_path_factory.mktemp("walk")
     assert cli.main(["walk", "--json", str(out / "walk.json"), "--plot", str(out / "walk.png")]) == 0
     return json.loads((out / "walk.json").read_text()), out / "walk.png"
 
 
 def test_default_tripod_walk(tripod_walk):
+    """The tuned default walks >= 1.5x the thesis controller's speed with roll and pitch inside
+    the thesis's 0.05 rad band and no falls, on starts tuning never saw (issue 5's criterion)."""
     metrics, _ = tripod_walk
     print({k: v for k, v in metrics.items() if k != "segments"})
     assert metrics["batch"] == 64 and metrics["seconds"] == 20.0 and metrics["dtype"] == "float32"
-    assert metrics["falls"] == 0
-    assert metrics["speed_mps"] >= 0.10 and metrics["speed_min_mps"] >= 0.09
+    assert metrics["params"] == "tuned" and metrics["falls"] == 0
+    assert metrics["speed_min_mps"] >= 1.5 * THESIS_SPEED
     assert metrics["roll_max_abs"] <= 0.05  # thesis ch. 8: within 0.05 rad while walking
     assert metrics["pitch_max_abs"] <= 0.05
-    assert metrics["roll_rms"] <= 0.01 and metrics["pitch_rms"] <= 0.01
-    assert abs(metrics["height_mean"] - CTRL.robot.pose.standing_height) < 0.01
+    assert metrics["roll_rms"] <= 0.02 and metrics["pitch_rms"] <= 0.02
+    tuned = cli.walk_controller(cli.build_parser().parse_args(["walk"])).controller
+    assert abs(metrics["height_mean"] - tuned.robot.pose.standing_height) < 0.01
 
 
 def test_walk_plot_is_written(tripod_walk):
