@@ -13,7 +13,7 @@ FLOAT32_DIR = pathlib.Path(__file__).parent / "float32"
 
 def test_float32_suite_passes():
     env = {**os.environ, "HEXAPOD_FLOAT32_TESTS": "1"}
-    cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(FLOAT32_DIR)]
+    cmd = [sys.executable, "-m", "pytest", "-q", "-n", "0", "-p", "no:cacheprovider", str(FLOAT32_DIR)]
     out = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=1800)
     print(out.stdout[-6000:], out.stderr[-3000:])
     assert out.returncode == 0, out.stdout[-6000:]
