@@ -115,11 +115,17 @@ def _versions() -> dict[str, str]:
 
 
 def _commit() -> str:
-    try:
-        root = Path(__file__).resolve().parent.parent
+    """The source's git commit, ``+dirty`` when tracked files differ from it; "unknown" outside git."""
+    root = Path(__file__).resolve().parent.parent
+
+    def git(*args: str) -> str:
         return subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10, check=True
+            ["git", *args], cwd=root, capture_output=True, text=True, timeout=10, check=True
         ).stdout.strip()
+
+    try:
+        commit = git("rev-parse", "HEAD")
+        return commit + ("+dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
 
@@ -324,6 +330,7 @@ def run(
     progress: Callable[[dict], None] | None = None,
     tensorboard: bool = True,
     space: TuningSpace | None = None,
+    tuner: Tuner | None = None,
 ) -> dict[str, Any]:
     """Tunes until the budget or the generation count is reached, checkpointing every generation.
 
@@ -333,6 +340,9 @@ def run(
       resume: continue the run in `run_dir`.
       progress: called with each generation's record.
       tensorboard: write TensorBoard scalars to ``run_dir/tensorboard``.
+      space: the tuned parameters (default `TuningSpace()`).
+      tuner: reuse this `Tuner` (its compiled generation) instead of building one; it must have
+        been built for the same config.
 
     Returns:
       A summary: config, generations, evaluations (robot rollouts), wall time, the solution's
@@ -343,11 +353,14 @@ def run(
     elapsed_before = 0.0
     if resume:
         config, meta, history, leaves = load_checkpoint(run_dir)
+    if tuner is None:
         tuner = Tuner(config, space)
+    elif tuner.config != config:
+        raise ValueError("run: the tuner was built for another TuneConfig than the run's")
+    if resume:
         state = restore_state(tuner, leaves)
         generation, elapsed_before = int(meta["generation"]), float(meta["elapsed_seconds"])
     else:
-        tuner = Tuner(config, space)
         state, generation = tuner.init_state(), 0
     writer = _tensorboard(run_dir) if tensorboard else None
     budget = config.budget_minutes * 60.0
