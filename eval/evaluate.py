@@ -66,9 +66,10 @@ def resolve_controller(name: str) -> tuple[walking.WalkingController | None, str
         missing = runtime_eval.runtime_available()
         if missing:
             return None, f"skipped: {missing}"
+        which = _runtime_controller_file().metadata.get("name", "tuned gait")
         return _runtime_controller_file().controller, (
-            "the exported NumPy runtime (a bundle of the runtime's default controller) on C MuJoCo "
-            "through hexapod_mjx.runtime's export, loader, controller and loop: nominal walk, pose metrics"
+            f"the exported NumPy runtime ({which}, the runtime's default) on C MuJoCo through "
+            "hexapod_mjx.runtime's export, loader, controller and loop: nominal walk, pose metrics"
         )
     return config.load_controller(name).controller, f"controller file {name}"
 
@@ -102,9 +103,11 @@ def evaluate(
 
 
 def _runtime_controller_file() -> config.ControllerFile:
+    """The runtime's default controller (`runtime.commands.default_controller_file`: the tuned
+    gait when it ships, else the thesis controller) with the battery's nominal command."""
     from hexapod_mjx.runtime.commands import default_controller_file
 
-    return default_controller_file()
+    return default_controller_file()._replace(command=config.NominalCommand(speed=battery.NOMINAL_SPEED))
 
 
 def _run_runtime(

@@ -37,7 +37,9 @@ FIGURES = (
 
 @pytest.fixture(scope="module")
 def quick_report(tmp_path_factory):
-    """`hexapod eval --quick` with every controller name: default runs, the others are skipped."""
+    """`hexapod eval --quick`: the thesis controller, the runtime (when it imports) and the
+    residual policy (skipped: none is trained). The tuned gait runs the same code path as the
+    thesis controller and would double the test's time, so it is left out."""
     out = tmp_path_factory.mktemp("eval") / "report"
     env = {
         **os.environ,
@@ -45,7 +47,18 @@ def quick_report(tmp_path_factory):
         "JAX_COMPILATION_CACHE_DIR": CACHE,
         "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "1",
     }
-    command = [sys.executable, "-m", "hexapod_mjx.cli", "eval", "--quick", "--out", str(out)]
+    controllers = "default,residual,runtime"
+    command = [
+        sys.executable,
+        "-m",
+        "hexapod_mjx.cli",
+        "eval",
+        "--quick",
+        "--controllers",
+        controllers,
+        "--out",
+        str(out),
+    ]
     run = subprocess.run(command, env=env, capture_output=True, text=True, timeout=900)
     assert run.returncode == 0, run.stderr[-3000:]
     paths = json.loads(run.stdout)
@@ -60,7 +73,7 @@ def test_quick_report_writes_metrics_for_every_scenario(quick_report):
     # controller -> scenario -> metric -> {mean, std, n}; what is not available is skipped, with why
     runtime = runtime_eval.runtime_available() is None
     assert list(metrics) == ["default", "runtime"] if runtime else ["default"]
-    assert set(run["skipped"]) == {"tuned", "residual"} | (set() if runtime else {"runtime"})
+    assert set(run["skipped"]) == {"residual"} | (set() if runtime else {"runtime"})
     assert all(run["skipped"].values())
     per = metrics["default"]
     expected = {s.name for s in battery.scenarios(battery.QUICK)} | {"sim_to_sim_c"}
@@ -88,10 +101,10 @@ def test_quick_report_writes_metrics_for_every_scenario(quick_report):
     mjx, c = per["sim_to_sim_mjx"], per["sim_to_sim_c"]
     assert c["speed_mps"]["mean"] == pytest.approx(mjx["speed_mps"]["mean"], rel=0.15)
     assert c["cot_electrical"]["mean"] == pytest.approx(mjx["cot_electrical"]["mean"], rel=0.15)
-    if runtime:  # the exported runtime on C MuJoCo walks the nominal command like MJX
+    if runtime:  # the exported runtime (its default controller) on C MuJoCo walks the nominal command
         nominal = metrics["runtime"]["nominal"]
         assert list(metrics["runtime"]) == ["nominal"] and nominal["survival"]["mean"] == 1.0
-        assert nominal["speed_mps"]["mean"] == pytest.approx(per["nominal"]["speed_mps"]["mean"], rel=0.2)
+        assert nominal["speed_mps"]["mean"] == pytest.approx(battery.NOMINAL_SPEED, rel=0.2)
         assert nominal["pitch_max_abs_rad"]["mean"] < 0.05
     assert paths["notes"] == []  # every figure, the GIF included, was made
     for name in (*FIGURES, "walk.gif", "report.md", "report.html"):
