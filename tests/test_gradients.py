@@ -15,11 +15,14 @@ feedback gain scale, a feedforward inertia scale, the body roll/pitch spring and
 height agrees with central finite differences (relative step 1e-3) to ~1e-6 (truncation, O(h^2));
 asserted within 1e-4.
 
-Full problem (float32, default 4096-count encoders): two robots walk 1 s on the ground; the
-objective is -forward distance + a roll/pitch penalty. Its gradient with respect to k_height,
-k_roll_pitch, step_height and the joint gain scale is finite and nonzero. Finite differences do
-not match it, even in float64: contact events make the objective jump (central differences grow
-like 1 / step, 1e-1 ... 1e-4 relative), so only the pathwise derivative is checked.
+On the ground (float64, the gait-tuning objective of `hexapod tune --method grad`, encoders of
+2^40 counts/rev): over 0.12 s, where no foot changes contact between the perturbed rollouts,
+`jax.grad` equals central differences for the gait timing, stroke, step height, joint gains and
+virtual springs (4e-7 to 2e-4 relative; asserted within 1e-3). Over 1 s it does not: contact
+events make the objective jump (central differences grow like 1 / step), which is why
+`hexapod tune --method grad` truncates its gradients to short windows. With the default
+4096-count encoders the differences see the quantized (piecewise constant) feedback and the
+straight-through gradient the unquantized one: they differ by design.
 
 Each gradient is one compile of grad-of-scan-of-MJX: about 1-2 min on a 2-core CPU.
 """
@@ -37,7 +40,7 @@ import pytest
 from hexapod_mjx.controllers import walking
 from hexapod_mjx.eval.walk import Segment, closed_loop_scan, command_schedule
 from hexapod_mjx.params import HexapodParams
-from hexapod_mjx.sim import HexapodSim, quantize, roll_pitch_from_quat
+from hexapod_mjx.sim import HexapodSim, quantize
 
 SECONDS = 1.0
 FD_STEP = 1e-3  # relative central-difference step
@@ -132,44 +135,54 @@ def test_air_gradient_matches_finite_differences(air):
     np.testing.assert_allclose(grad, fd, rtol=FD_RTOL)
 
 
-# --- full problem: walking on the ground, float32 ---------------------------------------------
+# --- on the ground: the gait-tuning objective, float64 -----------------------------------------
+GROUND_CHECKED = (
+    "cycle_time", "stroke", "step_height", "joint_gain_scale[0]", "joint_gain_scale[1]",
+    "joint_gain_scale[2]", "k_height", "k_roll_pitch", "b_roll_pitch",
+)  # fmt: skip
+GROUND_FD_STEP = 1e-5  # in the unconstrained u; 1e-4 and 1e-6 give the same differences (smooth)
+
+
 @pytest.fixture(scope="module")
 def ground():
-    ctrl = walking.WalkingController()
-    sim = HexapodSim(ctrl.robot)
-    batch = 2
-    commands = forward_commands(ctrl, batch)
-    state = sim.reset(jax.random.PRNGKey(3), batch)
-    # Two different robots: joint and motor angles +-0.02 rad off home, dropped from <= 5 mm.
-    k_joint, k_drop = jax.random.split(jax.random.PRNGKey(4))
-    noise = jax.random.uniform(k_joint, (batch, 18), minval=-0.02, maxval=0.02).astype(sim.dtype)
-    qpos = state.data.qpos.at[:, sim.link_qpos].add(noise).at[:, sim.rotor_qpos].add(noise)
-    qpos = qpos.at[:, 2].add(jax.random.uniform(k_drop, (batch,), maxval=0.005).astype(sim.dtype))
-    state = state.replace(data=state.data.replace(qpos=qpos))
-    cstate = jax.vmap(lambda _: walking.init_walking(ctrl, jnp))(jnp.arange(batch))
+    """jax.grad of `training.objective.Objective.mean_loss` (the `hexapod tune --method grad`
+    objective: speed, tracking, CoT, tilt) over 0.12 s of two robots walking on the ground from
+    the thesis defaults, and central differences of the same function in u."""
+    from hexapod_mjx.training.objective import Objective, RolloutConfig, initial_states
+    from hexapod_mjx.training.tunable import TuningSpace
 
-    def objective(theta):
-        series = closed_loop_scan(sim, controller_with(ctrl, **theta), state, cstate, commands)
-        forward = jnp.mean(series.base[-1, :, 0] - qpos[:, 0])  # heading 0: forward is +x
-        tilt = jnp.mean(jnp.sum(roll_pitch_from_quat(series.base[..., 3:7]) ** 2, -1))
-        return -forward + 10.0 * tilt, (forward, tilt)
+    fine = dict(joint_encoder_counts=2**40, motor_encoder_counts=2**40)
+    robot = HexapodParams().replace(sensor=fine)
+    sim = HexapodSim(robot, dtype=jnp.float64)
+    space = TuningSpace(base=walking.WalkingController(robot=robot))
+    config = RolloutConfig(seconds=0.12, settle_seconds=0.0, window_seconds=0.12, randomize=False)
+    objective = Objective(sim, space, config=config)
+    starts = initial_states(sim, jax.random.PRNGKey(3), 2, randomize=False)
+    u0 = space.to_unconstrained(space.initial_values())
 
-    theta0 = {k: jnp.float32(v) for k, v in GROUND_THETA.items()}
+    def value(u):
+        return objective.mean_loss(u, starts, truncate=True)[0]
+
     start = time.perf_counter()
-    (value, (forward, tilt)), grad = jax.jit(jax.value_and_grad(objective, has_aux=True))(theta0)
-    grad = {k: float(v) for k, v in grad.items()}
-    print(
-        f"ground: J = {float(value):.6g}, forward {float(forward):.4f} m, mean tilt^2 {float(tilt):.3g} "
-        f"rad^2; grad compile+run {time.perf_counter() - start:.0f} s"
-    )
-    for k, g in grad.items():
-        print(f"  dJ/d{k} = {g:.4g} (x value: {g * GROUND_THETA[k]:.3g})")
-    return float(value), float(forward), grad
+    grad = np.asarray(jax.jit(jax.grad(value))(u0))
+    grad_s = time.perf_counter() - start
+    index = [space.labels().index(n) for n in GROUND_CHECKED]
+    eye = np.eye(len(u0))[index]
+    points = jnp.concatenate([u0 + GROUND_FD_STEP * eye, u0 - GROUND_FD_STEP * eye])
+    values = np.asarray(jax.jit(jax.vmap(value))(points))
+    fd = (values[: len(index)] - values[len(index) :]) / (2 * GROUND_FD_STEP)
+    print(f"ground: grad compile+run {grad_s:.0f} s")
+    for name, g, f in zip(GROUND_CHECKED, grad[index], fd, strict=True):
+        print(f"  dJ/d{name}: grad {g:.9g}, central difference {f:.9g}, rel. diff {f / g - 1:.2e}")
+    return grad, grad[index], fd
 
 
-def test_ground_walking_gradient_is_finite_and_nonzero(ground):
-    value, forward, grad = ground
-    assert np.isfinite(value) and forward > 0.03  # walked forward (0.12 m/s from rest, 1 s)
-    assert set(grad) == set(GROUND_THETA)
-    for k, g in grad.items():
-        assert np.isfinite(g) and g != 0.0, (k, g)
+def test_tuning_objective_gradient_on_the_ground_matches_finite_differences(ground):
+    """Short enough that no foot changes contact between u +- h: the pathwise gradient through
+    contact, IK, joint and body control and 60 MJX steps equals central differences (observed
+    4e-7 to 2e-4 relative). Excluded: duty_factor at the thesis's 0.5 sits on the kink of the
+    cycle time's lower bound max(0.5 s, 0.25 s / (1 - beta)); standing_height differs by ~25 %
+    (left open; see the issue notes)."""
+    grad, checked, fd = ground
+    assert np.all(np.isfinite(grad)) and np.all(checked != 0)
+    np.testing.assert_allclose(checked, fd, rtol=1e-3)
