@@ -230,5 +230,19 @@ def walk_metrics(ctrl: walking.WalkingController, segments: list[Segment], serie
         "height_mean": float(base[skip:, ok, 2].mean()) if ok.any() else 0.0,
         "joint_error_mae": float(np.abs(series.joint_error[skip:, ok]).mean()) if ok.any() else float("nan"),
         "saturated_fraction": float(series.saturated[skip:].any(axis=-1).mean()),
+        "cost_of_transport": _cost_of_transport(ctrl, series, skip, speed, ok),
         "segments": [dataclasses.asdict(s) for s in segments],
     }
+
+
+def _cost_of_transport(ctrl: walking.WalkingController, series: WalkSeries, skip: int, speed, ok) -> float:
+    """Electrical cost of transport after the first cycle, mean over the robots that did not fall:
+    mean positive electrical power of the 18 motors (copper loss included, `M.electrical_power`)
+    over m g v, with v the robot's straight-line speed."""
+    if not ok.any():
+        return float("nan")
+    power = M.electrical_power(
+        series.motor_current[skip:, ok], series.motor_velocity[skip:, ok], ctrl.robot.actuator
+    )
+    cot = M.cost_of_transport(power.mean(axis=0), ctrl.robot.total_mass, speed[ok])
+    return float(np.nanmean(cot))

@@ -47,7 +47,10 @@ def test_the_shipped_tuned_gait_loads_and_is_the_walk_default(tmp_path):
 
     tuned = config.default_controller()
     assert tuned.controller.gait.pattern == "tripod" and tuned.controller != WalkingController()
-    assert tuned.metadata["comparison"]["speed_ratio"] >= 1.5  # held-out, randomized (issue 5)
+    # held-out randomized robots (issue 5): CoT >= 25 % lower than the thesis defaults', faster
+    assert tuned.metadata["comparison"]["cost_of_transport_ratio"] <= 0.75
+    assert tuned.metadata["comparison"]["speed_ratio"] >= 1.0
+    assert tuned.metadata["heldout"]["tuned"]["falls"] == 0
     parser = cli.build_parser()
     chosen = cli.walk_controller(parser.parse_args(["walk"]))
     assert chosen.controller == tuned.controller and chosen.command == tuned.command

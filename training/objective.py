@@ -54,15 +54,15 @@ class ObjectiveWeights(Validated):
     )
     tilt_rms: float = param(20.0, unit="1/rad", lo=0.0, source="chosen", why="per rad of roll + pitch RMS")
     tilt_excess: float = param(
-        100.0,
+        1000.0,
         unit="1/rad",
         lo=0.0,
         source="chosen",
-        why="per rad of peak tilt above tilt_limit; 1000 (with a 0.03 rad limit) kept CMA-ES near "
-        "the thesis speed within a 10-minute budget",
+        why="per rad of peak tilt above tilt_limit: the default gait's objective; at 100 (limit "
+        "0.035 rad) CMA-ES trades tilt for speed (checkpoints/tuned_gait_fast.json)",
     )
     tilt_limit: float = param(
-        0.035,
+        0.03,
         unit="rad",
         lo=0.0,
         lo_open=True,
