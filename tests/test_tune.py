@@ -111,6 +111,20 @@ def test_resume_refuses_a_directory_without_a_checkpoint(tmp_path):
         tune.run(TINY_RUN, tmp_path, resume=True)
 
 
+def test_a_new_run_never_overwrites_a_checkpoint(tmp_path):
+    """`hexapod tune` on its defaults writes checkpoints/tune-cmaes-s0, where the default gait's
+    run ships: starting afresh there is refused, before anything is written."""
+    from hexapod_mjx import cli
+
+    shipped = tmp_path / "tune-cmaes-s0"
+    shipped.mkdir()
+    (shipped / "meta.json").write_text("{}")
+    with pytest.raises(ValueError, match="already holds a tuning run"):
+        tune.run(TINY_RUN, shipped)
+    assert cli.main(["tune", "--run-dir", str(shipped), "--no-tensorboard"]) == 2
+    assert (shipped / "meta.json").read_text() == "{}"
+
+
 def test_config_errors_name_the_field():
     with pytest.raises(ValueError, match="TuneConfig.method"):
         tune.TuneConfig(method="pso")

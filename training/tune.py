@@ -353,6 +353,11 @@ def run(
     elapsed_before = 0.0
     if resume:
         config, meta, history, leaves = load_checkpoint(run_dir)
+    elif (run_dir / "meta.json").exists():
+        raise ValueError(
+            f"{run_dir} already holds a tuning run; continue it with --resume {run_dir} or choose "
+            "another --run-dir"
+        )
     if tuner is None:
         tuner = Tuner(config, space)
     elif tuner.config != config:

@@ -121,6 +121,11 @@ def run(args: argparse.Namespace) -> int:
             run_dir = (
                 Path(args.run_dir) if args.run_dir else DEFAULT_ROOT / f"tune-{config.method}-s{config.seed}"
             )
+        if not args.resume and (run_dir / "meta.json").exists():
+            print(
+                f"hexapod tune: {run_dir} already holds a run; --resume it or pick --run-dir", file=sys.stderr
+            )
+            return 2
         with _Progress(config.budget_minutes * 60.0, config.method) as progress:
             result = tune.run(
                 config,
