@@ -245,4 +245,5 @@ def _cost_of_transport(ctrl: walking.WalkingController, series: WalkSeries, skip
         series.motor_current[skip:, ok], series.motor_velocity[skip:, ok], ctrl.robot.actuator
     )
     cot = M.cost_of_transport(power.mean(axis=0), ctrl.robot.total_mass, speed[ok])
-    return float(np.nanmean(cot))
+    finite = np.isfinite(cot)
+    return float(cot[finite].mean()) if finite.any() else float("nan")  # NaN: robots that stood
