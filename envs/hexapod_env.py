@@ -38,16 +38,9 @@ from hexapod_mjx import kinematics
 from hexapod_mjx.controllers import gait, joint_control, residual, walking
 from hexapod_mjx.envs import randomize, task
 from hexapod_mjx.params import TerrainParams
-from hexapod_mjx.sim import HexapodSim, roll_pitch_from_quat, yaw_from_quat
+from hexapod_mjx.sim import HexapodSim, cast_floats, roll_pitch_from_quat, yaw_from_quat
 
 FLAG_METRICS = ("action_nonfinite", "action_clipped")
-
-
-def _cast(tree: Any, dtype: Any) -> Any:
-    """Floating leaves to the env dtype: keeps scan carries stable under jax_enable_x64."""
-    return jax.tree_util.tree_map(
-        lambda x: x.astype(dtype) if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating) else x, tree
-    )
 
 
 class HexapodEnv(Env):
@@ -136,7 +129,7 @@ class HexapodEnv(Env):
         metrics.update({name: zero for name in FLAG_METRICS})
         metrics.update({"speed": zero, "power_w": zero})
         state = State(pipeline_state=sim_state, obs=obs, reward=zero, done=zero, metrics=metrics, info=info)
-        return _cast(state, self.dtype)
+        return cast_floats(state, self.dtype)
 
     # --- step ------------------------------------------------------------------------------------
     def step(self, state: State, action: jax.Array) -> State:
@@ -237,7 +230,7 @@ class HexapodEnv(Env):
             metrics=metrics,
             info=info,
         )
-        return _cast(new, self.dtype)
+        return cast_floats(new, self.dtype)
 
     # --- pieces ----------------------------------------------------------------------------------
     def _control(self, controller, sim_state, command, action, use_action=True):

@@ -101,8 +101,9 @@ def yaw_from_quat(quat: jax.Array, xp: Any = jnp) -> jax.Array:
     return xp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
-def _cast_floats(tree, dtype):
-    """Casts every floating leaf (jax or numpy; numpy stays numpy, as MJX keeps some static)."""
+def cast_floats(tree, dtype):
+    """Casts every floating leaf (jax or numpy; numpy stays numpy, as MJX keeps some static): keeps
+    scan carries at one dtype when jax_enable_x64 promotes intermediate results."""
 
     def cast(x):
         if isinstance(x, (jax.Array, np.ndarray)) and jnp.issubdtype(x.dtype, jnp.floating):
@@ -132,7 +133,7 @@ class HexapodSim:
             )
         self.dtype = dtype
         self.mj_model = build_model(self.params)
-        self.mjx_model = _cast_floats(mjx.put_model(self.mj_model), dtype)
+        self.mjx_model = cast_floats(mjx.put_model(self.mj_model), dtype)
         m = self.mj_model
         (
             self.link_qpos,
@@ -186,9 +187,9 @@ class HexapodSim:
         or at `qpos` (nq,); sensors read the initial pose."""
         variation = self.nominal_variation() if variation is None else variation
         model = self.model_for(variation)
-        data = _cast_floats(mjx.make_data(model), self.dtype)
+        data = cast_floats(mjx.make_data(model), self.dtype)
         data = data.replace(qpos=jnp.asarray(self.home_qpos if qpos is None else qpos, self.dtype))
-        data = _cast_floats(mjx.forward(model, data), self.dtype)
+        data = cast_floats(mjx.forward(model, data), self.dtype)
         key, noise_key = jax.random.split(rng)
         zeros = jnp.zeros((C.NUM_JOINTS,), self.dtype)
         return SimState(
@@ -233,7 +234,7 @@ class HexapodSim:
         out = actuator.motor_torque(delayed, data.qvel[self.rotor_dof], act, xp=jnp)
         ctrl = data.ctrl.at[self.actuator_ids].set(out.torque)
         # Cast back: under jax_enable_x64 MJX promotes some float32 arrays to float64.
-        data = _cast_floats(mjx.step(model, data.replace(ctrl=ctrl)), self.dtype)
+        data = cast_floats(mjx.step(model, data.replace(ctrl=ctrl)), self.dtype)
         return (data, history), (out.current, out.saturated)
 
     def step_one(self, state: SimState, motor_current: jax.Array) -> SimState:

@@ -37,7 +37,7 @@ from hexapod_mjx.controllers import gait, walking
 from hexapod_mjx.envs import task as task_lib
 from hexapod_mjx.envs.randomize import RandomizationParams, random_pose, sample_variation
 from hexapod_mjx.params import Validated, param
-from hexapod_mjx.sim import HexapodSim, SimState, _cast_floats, roll_pitch_from_quat, yaw_from_quat
+from hexapod_mjx.sim import HexapodSim, SimState, cast_floats, roll_pitch_from_quat, yaw_from_quat
 from hexapod_mjx.training.tunable import TuningSpace
 
 GRAVITY = 9.81
@@ -151,7 +151,7 @@ def rollout_totals(
         phases=ctrl.gait.phase_offsets(jnp),
         duty_factor=jnp.asarray(ctrl.gait.duty_factor),
     )
-    cstate = _cast_floats(walking.init_walking(ctrl, jnp), dtype)
+    cstate = cast_floats(walking.init_walking(ctrl, jnp), dtype)
     window = max(1, int(round(config.window_seconds / dt)))
     ticks = int(round(config.seconds / dt))
     windows = -(-ticks // window)
@@ -166,7 +166,7 @@ def rollout_totals(
         r = state.readings
         meas = walking.Measurements(r.joint_angle, r.motor_angle, r.gyro, r.roll_pitch)
         cstate, current, _ = walking.walking_step(cstate, meas, command, ctrl, jnp)
-        cstate = _cast_floats(cstate, dtype)  # the rollout's dtype, whatever x64 promotes
+        cstate = cast_floats(cstate, dtype)  # the rollout's dtype, whatever x64 promotes
         state = sim.step_one(state, current)
         qpos, qvel = state.data.qpos, state.data.qvel
         rp = roll_pitch_from_quat(qpos[3:7])
