@@ -31,6 +31,18 @@ OBSERVATION_LAYOUT: tuple[tuple[str, int], ...] = (
     ("command", 3),
     ("last_action", 2 * C.NUM_JOINTS),
 )
+# unit of each observation slice (angles relative to the home pose; command vx, vy, yaw rate)
+OBSERVATION_UNITS: tuple[tuple[str, str], ...] = (
+    ("gyro", "rad/s"),
+    ("roll_pitch", "rad"),
+    ("joint", "rad"),
+    ("motor", "rad"),
+    ("joint_rate", "rad/s"),
+    ("motor_rate", "rad/s"),
+    ("gait_phase_sin_cos", "-"),
+    ("command", "m/s, m/s, rad/s"),
+    ("last_action", "-"),
+)
 # (name, size, unit) of each slice of the residual action.
 ACTION_LAYOUT: tuple[tuple[str, int, str], ...] = (
     ("foot_offset", C.NUM_JOINTS, "m"),

@@ -2,7 +2,9 @@
 action) -> State`, one robot per call (batch with `jax.vmap` or brax.envs.wrappers.training).
 
 Each control step (``ctrl_dt`` = 4 ms): validate the action, resample the command when due,
-apply or end a push (``xfrc_applied`` on the torso), run the controller, step `HexapodSim` with
+apply or end a push (``xfrc_applied`` on the torso; its magnitude is uniform in
+[0, ``push_force``] times ``info["push_scale"]``, 1 after `reset`, which a curriculum may lower
+without recompiling: `rsl_rl_env.RslRlVecEnv.push_scale`), run the controller, step `HexapodSim` with
 its motor currents, then observe (`task.observations`), score (`task.reward_terms` times
 `RewardScales`, every scaled term logged in ``metrics``) and check the fall (`done`; the time
 limit is truncation, added by the wrappers: Brax's EpisodeWrapper, the gymnasium and rsl-rl
@@ -33,14 +35,18 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State
 
+from hexapod_mjx import actuator, kinematics
 from hexapod_mjx import constants as C
-from hexapod_mjx import kinematics
 from hexapod_mjx.controllers import gait, joint_control, residual, walking
 from hexapod_mjx.envs import randomize, task
 from hexapod_mjx.params import TerrainParams
 from hexapod_mjx.sim import HexapodSim, cast_floats, roll_pitch_from_quat, yaw_from_quat
 
 FLAG_METRICS = ("action_nonfinite", "action_clipped")
+# Physical quantities logged in ``metrics`` besides the reward terms: body-frame horizontal speed
+# (m/s), mechanical motor power (W, the reward's power term) and the electrical power drawn
+# (W, `actuator.power_drawn`: the cost of transport's numerator).
+QUANTITY_METRICS = ("speed", "power_w", "electrical_power_w")
 
 
 class HexapodEnv(Env):
@@ -116,6 +122,7 @@ class HexapodEnv(Env):
             "push_time": jax.random.uniform(k_push, (), self.dtype, *t.push_interval),
             "push_remaining": jnp.zeros((), self.dtype),
             "push_force": jnp.zeros((3,), self.dtype),
+            "push_scale": jnp.ones((), self.dtype),
             "last_action": zeros_a,
             "prev_joint": r.joint_angle,
             "prev_motor": r.motor_angle,
@@ -127,7 +134,7 @@ class HexapodEnv(Env):
         zero = jnp.zeros((), self.dtype)
         metrics = {name: zero for name in dataclasses.asdict(t.rewards)}
         metrics.update({name: zero for name in FLAG_METRICS})
-        metrics.update({"speed": zero, "power_w": zero})
+        metrics.update({name: zero for name in QUANTITY_METRICS})
         state = State(pipeline_state=sim_state, obs=obs, reward=zero, done=zero, metrics=metrics, info=info)
         return cast_floats(state, self.dtype)
 
@@ -162,7 +169,7 @@ class HexapodEnv(Env):
         # pushes: a horizontal force on the torso for push_seconds, every push_interval
         start = (info["push_time"] <= 0.0) & (t.push_force > 0.0)
         angle = jax.random.uniform(k_dir, (), self.dtype, 0.0, 2 * jnp.pi)
-        magnitude = jax.random.uniform(k_mag, (), self.dtype, 0.0, t.push_force)
+        magnitude = info["push_scale"] * jax.random.uniform(k_mag, (), self.dtype, 0.0, t.push_force)
         new_force = magnitude * jnp.stack([jnp.cos(angle), jnp.sin(angle), 0.0 * angle])
         info["push_force"] = jnp.where(start, new_force, info["push_force"])
         info["push_remaining"] = jnp.where(start, t.push_seconds, info["push_remaining"])
@@ -214,6 +221,9 @@ class HexapodEnv(Env):
         metrics["action_clipped"] = jnp.any(clipped).astype(self.dtype)
         metrics["speed"] = jnp.linalg.norm(quantities["velocity_body"])
         metrics["power_w"] = terms["power"]
+        metrics["electrical_power_w"] = actuator.power_drawn(
+            r.motor_current, new_sim.data.qvel[self.sim.rotor_dof], self.ctrl.robot.actuator, jnp
+        )
         info.update(
             last_action=action,
             prev_joint=r.joint_angle,

@@ -23,8 +23,12 @@ Interface (what `rsl_rl.runners.OnPolicyRunner` reads):
   (every scaled reward term), ``Metrics/action_nonfinite`` and ``Metrics/action_clipped`` (the
   fraction of robots whose action had a NaN/inf element, replaced by 0, or an element outside
   [-1, 1], clipped: `hexapod_env.HexapodEnv` handles and flags them, never silently),
-  ``Metrics/speed``, ``Metrics/power_w``, ``Metrics/terminated``, ``Metrics/truncated``.
+  ``Metrics/speed``, ``Metrics/power_w``, ``Metrics/electrical_power_w``, ``Metrics/terminated``,
+  ``Metrics/truncated``.
 * ``reset(seed=None)``: every robot anew (also done once at construction, with ``seed``).
+* ``push_scale`` (float in [0, 1], default 1): multiplies the task's largest push
+  (``TaskParams.push_force``) for every robot from the next step on, a traced input of the step
+  program (a push curriculum changes it without recompiling).
 
 Zero-copy (tests/test_rsl_rl_env.py checks the pointers): observations, rewards, dones,
 time-outs and the log vector are torch views of the JAX output buffers (`torch.from_dlpack`, bool
@@ -51,10 +55,9 @@ from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
 from hexapod_mjx.envs.batched import BatchedEnv, BatchState
-from hexapod_mjx.envs.hexapod_env import FLAG_METRICS, HexapodEnv
+from hexapod_mjx.envs.hexapod_env import FLAG_METRICS, QUANTITY_METRICS, HexapodEnv
 
 OBS_KEYS = ("state", "privileged_state")
-EXTRA_METRICS = ("speed", "power_w")
 
 
 def _jax_device(device: torch.device) -> jax.Device:
@@ -96,7 +99,9 @@ class RslRlVecEnv(VecEnv):
         self.device = torch.device(device)
         self._jax_device = _jax_device(self.device)
         self.seed = seed
-        self._metric_keys = tuple(self.env.task.rewards.__dataclass_fields__) + FLAG_METRICS + EXTRA_METRICS
+        self._metric_keys = (
+            tuple(self.env.task.rewards.__dataclass_fields__) + FLAG_METRICS + QUANTITY_METRICS
+        )
         self._log_keys = tuple(
             f"Reward/{k}" if k in self.env.task.rewards.__dataclass_fields__ else f"Metrics/{k}"
             for k in self._metric_keys
@@ -112,6 +117,7 @@ class RslRlVecEnv(VecEnv):
             "dtype": jnp.dtype(self.env.dtype).name,
         }
         self._step = jax.jit(self._step_fn)
+        self._push_scale = 1.0
         self.episode_length_buf = torch.zeros(num_envs, dtype=torch.long, device=self.device)
         self.reset(seed)
 
@@ -125,7 +131,8 @@ class RslRlVecEnv(VecEnv):
                 f"actions shape {tuple(actions.shape)}; expected ({self.num_envs}, {self.num_actions})"
             )
         steps_in = self._to_jax(self.episode_length_buf.to(torch.int32))
-        out = self._step(self.state, self._to_jax(actions.to(torch.float32)), steps_in)
+        push_scale = jnp.asarray(self._push_scale, self.env.dtype)
+        out = self._step(self.state, self._to_jax(actions.to(torch.float32)), steps_in, push_scale)
         self.state, obs, final_obs, reward, dones, time_outs, log = jax.block_until_ready(out)
         self.last_jax = {"obs": obs, "reward": reward, "dones": dones, "time_outs": time_outs, "log": log}
         self._write_lengths(torch.from_dlpack(self.state.steps))
@@ -139,6 +146,18 @@ class RslRlVecEnv(VecEnv):
         return self._obs, torch.from_dlpack(reward), torch.from_dlpack(dones), extras
 
     # --- extras ----------------------------------------------------------------------------------
+    @property
+    def push_scale(self) -> float:
+        """The fraction of ``TaskParams.push_force`` every push may reach (see the module docstring)."""
+        return self._push_scale
+
+    @push_scale.setter
+    def push_scale(self, value: float) -> None:
+        value = float(value)
+        if not 0.0 <= value <= 1.0:
+            raise ValueError(f"push_scale = {value!r}; allowed range: [0, 1]")
+        self._push_scale = value
+
     def reset(self, seed: int | None = None) -> TensorDict:
         """Every robot starts a new episode (`BatchedEnv.reset`; default: the constructor's seed);
         zeroes ``episode_length_buf``."""
@@ -156,8 +175,11 @@ class RslRlVecEnv(VecEnv):
         """Nothing to release (kept for the usual env API)."""
 
     # --- pieces ----------------------------------------------------------------------------------
-    def _step_fn(self, state: BatchState, actions: jax.Array, steps: jax.Array):
-        state = state._replace(steps=jnp.maximum(steps.astype(jnp.int32), 0))
+    def _step_fn(self, state: BatchState, actions: jax.Array, steps: jax.Array, push_scale: jax.Array):
+        info = {**state.env.info, "push_scale": jnp.full((self.num_envs,), push_scale, self.env.dtype)}
+        state = state._replace(
+            env=state.env.replace(info=info), steps=jnp.maximum(steps.astype(jnp.int32), 0)
+        )
         new, res = self.batched.step(state, actions)
         means = [jnp.mean(res.metrics[k].astype(jnp.float32)) for k in self._metric_keys]
         means += [jnp.mean(res.terminated.astype(jnp.float32)), jnp.mean(res.truncated.astype(jnp.float32))]

@@ -84,10 +84,14 @@ class TaskParams(Validated):
     )
     push_seconds: float = param(0.1, unit="s", lo=0.0, lo_open=True, source="chosen", why="push duration")
     foot_offset_scale: float = param(
-        0.02, unit="m", lo=0.0, source="chosen", why="residual foot-target offset at |action| = 1"
+        0.04,
+        unit="m",
+        lo=0.0,
+        source="chosen",
+        why="residual foot-target offset at |action| = 1 (40 % of the tuned gait's 0.10 m stroke)",
     )
     current_scale: float = param(
-        0.3, unit="A", lo=0.0, source="chosen", why="residual current at |action| = 1"
+        1.0, unit="A", lo=0.0, source="chosen", why="residual current at |action| = 1 (20 % of the 5 A limit)"
     )
     joint_scale: float = param(
         0.5, unit="rad", lo=0.0, lo_open=True, source="chosen", why="plain task: joint reference offset at 1"

@@ -105,11 +105,9 @@ def mechanical_power(torque: np.ndarray, velocity: np.ndarray) -> np.ndarray:
 
 
 def electrical_power(current: np.ndarray, motor_velocity: np.ndarray, act: ActuatorParams) -> np.ndarray:
-    """Electrical power drawn by the motors (W), (..., joints) -> (...): the sum over joints of
-    max(0, R I^2 + k_t n phi' I) (`actuator.electrical_power`, copper loss plus back-EMF power;
-    a braking motor returns power, which the amplifiers are taken not to recover: clipped at 0)."""
-    per_motor = actuator.electrical_power(np.asarray(current), np.asarray(motor_velocity), act)
-    return np.sum(np.maximum(per_motor, 0.0), axis=-1)
+    """Electrical power drawn by the motors (W), (..., joints) -> (...): `actuator.power_drawn`
+    (copper loss plus back-EMF power, braking motors counted as 0)."""
+    return actuator.power_drawn(np.asarray(current), np.asarray(motor_velocity), act, np)
 
 
 def cost_of_transport(

@@ -78,3 +78,10 @@ def electrical_power(current: Any, motor_velocity: Any, act: ActuatorParams) -> 
     """
     back_emf = act.torque_constant * act.gear_ratio * motor_velocity
     return current * (act.terminal_resistance * current + back_emf)
+
+
+def power_drawn(current: Any, motor_velocity: Any, act: ActuatorParams, xp: Any = np) -> Any:
+    """Electrical power drawn from the supply by all motors (W), (..., joints) -> (...): the sum
+    over joints of max(0, `electrical_power`). A braking motor returns power, which the
+    amplifiers are taken not to recover, so it counts as 0 (the cost of transport's numerator)."""
+    return xp.sum(xp.maximum(electrical_power(current, motor_velocity, act), 0.0), axis=-1)

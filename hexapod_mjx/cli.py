@@ -22,7 +22,7 @@ from typing import Any
 from hexapod_mjx.eval import commands as eval_commands
 from hexapod_mjx.params import HexapodParams
 from hexapod_mjx.runtime import commands as runtime_commands
-from hexapod_mjx.training import tune_cli
+from hexapod_mjx.training import train_cli, tune_cli
 
 
 @dataclass(frozen=True)
@@ -392,6 +392,12 @@ COMMANDS: list[Command] = [
         "tune the gait by vectorized rollouts (CMA-ES, OpenAI-ES or gradients through MJX)",
         tune_cli.add_arguments,
         tune_cli.run,
+    ),
+    Command(
+        "train",
+        "train a residual PPO policy (rsl-rl) on top of the tuned gait; export it to ONNX",
+        train_cli.add_arguments,
+        train_cli.run,
     ),
     Command(
         "eval",

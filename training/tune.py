@@ -104,9 +104,14 @@ def robots_per_generation(config: TuneConfig) -> int:
     return (config.population + 1) * config.seeds
 
 
-def _versions() -> dict[str, str]:
+def run_metadata(packages: tuple[str, ...] = VERSIONED) -> dict[str, Any]:
+    """What a run records about where it ran: package versions, source commit, machine."""
+    return {"versions": _versions(packages), "commit": _commit(), "machine": platform.platform()}
+
+
+def _versions(packages: tuple[str, ...] = VERSIONED) -> dict[str, str]:
     out = {}
-    for name in VERSIONED:
+    for name in packages:
         try:
             out[name] = importlib_metadata.version(name)
         except importlib_metadata.PackageNotFoundError:
@@ -279,9 +284,7 @@ def save_checkpoint(run_dir: Path, tuner: Tuner, state: Any, generation: int, el
         "elapsed_seconds": elapsed,
         "devices": len(tuner.devices),
         "labels": tuner.space.labels(),
-        "versions": _versions(),
-        "commit": _commit(),
-        "machine": platform.platform(),
+        **run_metadata(),
     }
     (run_dir / "meta.tmp.json").write_text(json.dumps(meta, indent=2) + "\n")
     os.replace(run_dir / "meta.tmp.json", run_dir / "meta.json")

@@ -69,7 +69,10 @@ def ops_from_onnx(path: str | os.PathLike) -> tuple[list[PolicyOp], str, str, in
         else:
             if node.input[1] not in constants:
                 raise ValueError(f"{where}: its second input must be a constant")
-            ops.append(PolicyOp(node.op_type, constants[node.input[1]], 1.0))
+            constant = constants[node.input[1]]
+            if node.op_type != "MatMul":  # elementwise on the running vector: (1, n) -> (n,)
+                constant = constant.reshape(-1) if constant.size > 1 else constant.reshape(())
+            ops.append(PolicyOp(node.op_type, constant, 1.0))
         running = node.output[0]
     if running != graph.output[0].name:
         raise ValueError(f"{path}: the chain does not end at the graph output {graph.output[0].name!r}")

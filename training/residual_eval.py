@@ -1,0 +1,118 @@
+"""Held-out comparison of a residual policy with the tuned base alone (what issue "residual
+learning" asks to show), on the training env's step program.
+
+`compare(env, actor)` runs the same held-out robots (reset keys from `HELDOUT_SEED`, a stream
+training never draws: training resets from its own seed's keys) twice, once with the policy's
+deterministic actions and once with zero actions (the base controller exactly), in two scenarios:
+
+* ``push``: pushes at full strength (``push_scale`` 1: magnitudes uniform up to the task's
+  ``push_force``, every ``push_interval``), randomized physics, random commands: the fraction of
+  robots that never fall within the window (survival).
+* ``flat``: no pushes, the same randomized robots and commands: velocity-tracking RMS (body-frame
+  horizontal velocity against the command, |v_xy - v_cmd|), yaw-rate tracking RMS and the
+  electrical cost of transport sum(P) / (m g sum(v)) over the batch (P: `actuator.power_drawn`;
+  m: the nominal total mass).
+
+Only robots still in their first episode count (a robot that fell is reset by the env and
+leaves the statistics), and the first ``settle_seconds`` are skipped.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+
+from hexapod_mjx.controllers import residual
+from hexapod_mjx.envs.rsl_rl_env import RslRlVecEnv
+
+HELDOUT_SEED = 1_000_003
+GRAVITY = 9.81
+
+
+def _offset(name: str) -> int:
+    """Start of a slice of the sensed observation (`residual.OBSERVATION_LAYOUT`)."""
+    start = 0
+    for n, size in residual.OBSERVATION_LAYOUT:
+        if n == name:
+            return start
+        start += size
+    raise KeyError(name)
+
+
+COMMAND = slice(_offset("command"), _offset("command") + 3)
+BASE_VELOCITY = slice(residual.observation_size(), residual.observation_size() + 3)  # privileged
+BASE_ANGULAR_VELOCITY = slice(BASE_VELOCITY.stop, BASE_VELOCITY.stop + 3)
+
+
+def rollout(
+    env: RslRlVecEnv,
+    actor: Callable[[TensorDict], torch.Tensor] | None,
+    seconds: float,
+    push_scale: float,
+    seed: int = HELDOUT_SEED,
+    settle_seconds: float = 1.0,
+) -> dict[str, float]:
+    """One scenario with `actor` (None: zero actions, the base alone); see the module docstring."""
+    n = env.num_envs
+    env.reset(seed)
+    env.push_scale = push_scale
+    obs = env.get_observations()
+    alive = torch.ones(n, dtype=torch.bool)
+    zeros = torch.zeros(n, env.num_actions)
+    sq_v = sq_w = count = power = speed = 0.0
+    steps = int(round(seconds / env.env.dt))
+    settle = int(round(settle_seconds / env.env.dt))
+    with torch.inference_mode():
+        for k in range(steps):
+            action = zeros if actor is None else actor(obs)
+            obs, _, dones, extras = env.step(action)
+            last = extras["final_obs"]
+            fell = dones & ~extras["time_outs"]
+            if k >= settle:
+                state, privileged = last["state"], last["privileged_state"]
+                mask = (alive & ~fell).float()
+                command = state[:, COMMAND]
+                v_err = privileged[:, BASE_VELOCITY][:, :2] - command[:, :2]
+                w_err = privileged[:, BASE_ANGULAR_VELOCITY][:, 2] - command[:, 2]
+                sq_v += float((mask * (v_err**2).sum(-1)).sum())
+                sq_w += float((mask * w_err**2).sum())
+                count += float(mask.sum())
+                power += float(extras["log"]["Metrics/electrical_power_w"])
+                speed += float(extras["log"]["Metrics/speed"])
+            alive &= ~(fell | extras["time_outs"])
+    mass = env.env.ctrl.robot.total_mass
+    return {
+        "survival": float(alive.float().mean()),
+        "velocity_tracking_rms": float(np.sqrt(sq_v / max(count, 1.0))),
+        "yaw_rate_tracking_rms": float(np.sqrt(sq_w / max(count, 1.0))),
+        "cost_of_transport": power / (mass * GRAVITY * speed) if speed > 0 else float("nan"),
+        "robots": float(n),
+        "seconds": seconds,
+    }
+
+
+def compare(
+    env: RslRlVecEnv,
+    actor: Callable[[TensorDict], torch.Tensor],
+    seconds: float = 12.0,
+    seed: int = HELDOUT_SEED,
+    log: Callable[[str], None] = lambda _: None,
+) -> dict[str, Any]:
+    """{scenario: {"residual": metrics, "base": metrics, "change": relative change}} for the
+    ``push`` and ``flat`` scenarios (see the module docstring)."""
+    out: dict[str, Any] = {}
+    for scenario, push_scale in (("push", 1.0), ("flat", 0.0)):
+        row = {}
+        for name, policy in (("residual", actor), ("base", None)):
+            row[name] = rollout(env, policy, seconds, push_scale, seed)
+            log(f"{scenario} {name}: {row[name]}")
+        row["change"] = {
+            k: (row["residual"][k] - row["base"][k]) / abs(row["base"][k]) if row["base"][k] else float("nan")
+            for k in ("survival", "velocity_tracking_rms", "yaw_rate_tracking_rms", "cost_of_transport")
+        }
+        out[scenario] = row
+    return out

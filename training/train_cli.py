@@ -1,0 +1,112 @@
+"""``hexapod train``: residual PPO on the tuned base, with progress, checkpoints, export and the
+held-out comparison against the base alone.
+
+    hexapod train --budget-minutes 60 --seed 0            (checkpoints/residual-s0)
+    hexapod train --resume checkpoints/residual-s0 --budget-minutes 90   (continue; 90 in total)
+
+At the end the policy is exported (``<run-dir>/export``: policy.onnx, policy.json,
+recorded_observations.npz; `residual_export`) and compared with the base controller on
+held-out robots (`residual_eval.compare`); the JSON summary goes to stdout and to
+``<run-dir>/summary.json``. JAX's persistent compilation cache (``--jax-cache``) makes a second
+run skip most of the 1-2 minute compilation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+DEFAULT_ROOT = Path("checkpoints")
+DEFAULT_JAX_CACHE = os.path.join(os.path.expanduser("~"), ".cache", "hexapod-mjx", "jax")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``hexapod train``."""
+    from hexapod_mjx.cli import positive_float_arg
+
+    parser.add_argument("--budget-minutes", type=positive_float_arg, default=60.0, metavar="M")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--max-iterations", type=int, default=0, metavar="N", help="0: budget only")
+    parser.add_argument("--num-envs", type=int, default=None, metavar="N", help="robots (default 256)")
+    parser.add_argument("--push-force", type=float, default=None, metavar="N", help="largest push (200)")
+    parser.add_argument(
+        "--run-dir", metavar="DIR", help="checkpoint directory (default checkpoints/residual-s<seed>)"
+    )
+    parser.add_argument("--resume", metavar="DIR", help="continue the run checkpointed in DIR")
+    parser.add_argument("--eval-seconds", type=positive_float_arg, default=12.0, metavar="S")
+    parser.add_argument("--no-eval", action="store_true", help="skip the held-out comparison")
+    parser.add_argument("--jax-cache", default=DEFAULT_JAX_CACHE, metavar="DIR", help="'' to disable")
+
+
+def config_from_args(args: argparse.Namespace):
+    """The `TrainConfig` of the command line (range errors name the field)."""
+    from hexapod_mjx.training.residual_config import TrainConfig
+
+    fields: dict[str, Any] = dict(
+        seed=args.seed, budget_minutes=args.budget_minutes, max_iterations=args.max_iterations
+    )
+    if args.num_envs is not None:
+        fields["num_envs"] = args.num_envs
+    if args.push_force is not None:
+        fields["push_force"] = args.push_force
+    return TrainConfig(**fields)
+
+
+def progress_line(row: dict[str, float], budget_s: float) -> str:
+    """One iteration as a line: iteration, time against budget, return, falls, pushes, speed."""
+    return (
+        f"[train] it {row['iteration']:5d}  {row['elapsed_s'] / 60:6.1f}/{budget_s / 60:.0f} min  "
+        f"reward {row['mean_reward']:8.2f}  ep len {row['mean_episode_length']:7.1f}  "
+        f"falls {row['fall_rate_per_robot_min']:5.2f}/robot-min  push x{row['push_scale']:.2f}  "
+        f"std {row['action_std']:.3f}  {row['steps_per_s']:6.0f} steps/s"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Runs ``hexapod train``; prints the JSON summary to stdout."""
+    with contextlib.redirect_stdout(sys.stderr):
+        import jax
+
+        if args.jax_cache:
+            jax.config.update("jax_compilation_cache_dir", args.jax_cache)
+        from hexapod_mjx.training import residual_eval, residual_export, residual_train
+
+        config = config_from_args(args)
+        run_dir = Path(args.resume or args.run_dir or DEFAULT_ROOT / f"residual-s{config.seed}")
+        if not args.resume and (run_dir / residual_train.META).exists():
+            print(
+                f"hexapod train: {run_dir} already holds a run; --resume it or pick --run-dir",
+                file=sys.stderr,
+            )
+            return 2
+        budget_s = config.budget_minutes * 60.0
+
+        def progress(row: dict[str, float]) -> None:
+            print(progress_line(row, budget_s), file=sys.stderr, flush=True)
+
+        print(f"[train] {run_dir}: building the env and compiling ...", file=sys.stderr, flush=True)
+        trainer = residual_train.run(config, run_dir, resume=bool(args.resume), progress=progress)
+        onnx = residual_export.export_policy(trainer, run_dir / "export")
+        summary: dict[str, Any] = {
+            "run_dir": str(run_dir),
+            "iterations": trainer.iteration,
+            "env_steps": trainer.history[-1]["env_steps"] if trainer.history else 0,
+            "wall_s": trainer.wall_seconds,
+            "policy": str(onnx),
+            "final": trainer.history[-1] if trainer.history else None,
+        }
+        if not args.no_eval:
+            print("[train] held-out comparison with the base controller ...", file=sys.stderr, flush=True)
+            actor = trainer.runner.alg.actor.eval()
+            summary["heldout"] = residual_eval.compare(
+                trainer.env, actor, args.eval_seconds, log=lambda s: print(f"[train] {s}", file=sys.stderr)
+            )
+    text = json.dumps(summary, indent=2) + "\n"
+    (run_dir / "summary.json").write_text(text)
+    sys.stdout.write(text)
+    return 0
