@@ -30,7 +30,14 @@ from hexapod_mjx import constants as C
 from hexapod_mjx.controllers import walking
 from hexapod_mjx.envs.task import TaskParams, fallen
 from hexapod_mjx.eval import metrics as M
-from hexapod_mjx.eval.walk import Segment, WalkSeries, command_schedule, initial_poses, walk_rollouts
+from hexapod_mjx.eval.walk import (
+    ResidualPolicy,
+    Segment,
+    WalkSeries,
+    command_schedule,
+    initial_poses,
+    walk_rollouts,
+)
 from hexapod_mjx.params import TerrainParams
 from hexapod_mjx.sim import HexapodSim, PhysicsVariation, roll_pitch_from_quat, yaw_from_quat
 
@@ -380,8 +387,10 @@ def run_group(
     size: BatterySize,
     seed: int,
     log: Callable[[str], None] = lambda _: None,
+    policy: ResidualPolicy | None = None,
 ) -> dict[str, ScenarioResult]:
-    """Runs scenarios that share one floor in one batch (one compiled program)."""
+    """Runs scenarios that share one floor in one batch (one compiled program); `policy`: a
+    residual policy on top of `ctrl` (`eval.walk.closed_loop_scan`)."""
     terrain, name = group[0].terrain, group[0].group
     if any(s.group != name for s in group):
         raise ValueError("run_group: every scenario of a group must share its terrain and controller")
@@ -406,6 +415,7 @@ def run_group(
         sim,
         variation=variation,
         force=force if force.any() else None,
+        policy=policy,
     )
     log(
         f"{name}: {len(group)} scenarios x {n} robots x {size.seconds:g} s "
@@ -436,9 +446,11 @@ def run_battery(
     size: BatterySize,
     seed: int = SEED,
     log: Callable[[str], None] = lambda _: None,
+    policy: ResidualPolicy | None = None,
 ) -> tuple[dict[str, ScenarioResult], dict[str, Any]]:
-    """Every scenario of `scenarios(size)` for one controller, grouped by floor, plus the C
-    MuJoCo sim-to-sim walk; returns {scenario: result} and the timings (s) of each part."""
+    """Every scenario of `scenarios(size)` for one controller (with a residual `policy` on top,
+    or None), grouped by floor, plus the C MuJoCo sim-to-sim walk; returns {scenario: result}
+    and the timings (s) of each part."""
     from hexapod_mjx.eval import sim2sim
 
     timings: dict[str, Any] = {}
@@ -448,13 +460,13 @@ def run_battery(
     results: dict[str, ScenarioResult] = {}
     for name, group in groups.items():
         start = time.perf_counter()
-        results.update(run_group(ctrl, group, size, seed, log))
+        results.update(run_group(ctrl, group, size, seed, log, policy))
         timings[f"group_{name}_s"] = time.perf_counter() - start
     start = time.perf_counter()
     flat = groups["flat"]
     twin = next(s for s in flat if s.name == "sim_to_sim_mjx").segments
     poses = twin_poses(HexapodSim(ctrl.robot), flat, size, seed)[: size.sim_to_sim_robots]
-    series = sim2sim.c_mujoco_walk(ctrl, list(twin), size.seconds, poses)
+    series = sim2sim.c_mujoco_walk(ctrl, list(twin), size.seconds, poses, policy)
     ticks = series.base.shape[0]
     command = np.asarray(command_schedule(ctrl, list(twin), ticks).velocity)
     mass = np.full(len(poses), ctrl.robot.total_mass)

@@ -5,8 +5,10 @@ Controller names (`commands.CONTROLLERS`, checked by `commands.controllers_arg`)
 * ``default``: the thesis's controller with its default parameters (`config.thesis_controller`);
 * ``tuned``: the tuned gait shipped in ``checkpoints/tuned_gait.json`` (`config.default_controller`);
   skipped with a note while that file does not exist;
-* ``residual``: a trained residual policy on top of the thesis controller; skipped with a note
-  while none is available;
+* ``residual``: the residual policy shipped in ``checkpoints/residual_policy.{json,npz}``
+  (``hexapod train``'s export) on top of the base controller it was trained on (the tuned gait),
+  run inside the same MJX rollouts and the C MuJoCo sim-to-sim walk (`eval.walk.policy_step`);
+  skipped with a note while none is shipped;
 * ``runtime``: the exported NumPy runtime (`eval.runtime_eval`: the runtime's default controller
   exported as a bundle and run by its loop on C MuJoCo), the nominal walk with the pose metrics;
   skipped with a note when `hexapod_mjx.runtime` does not import;
@@ -23,14 +25,14 @@ from collections.abc import Callable
 from typing import Any, NamedTuple
 
 from hexapod_mjx.controllers import config, walking
-from hexapod_mjx.eval import battery
+from hexapod_mjx.eval import battery, walk
 
 
 class Evaluation(NamedTuple):
     """Everything the report shows: per evaluated controller its parameters and scenario
     results, the skipped controllers with their reasons, the battery size, seed and timings."""
 
-    controllers: dict[str, walking.WalkingController]
+    controllers: dict[str, walking.WalkingController]  # the base controller for residual
     results: dict[str, dict[str, battery.ScenarioResult]]
     skipped: dict[str, str]
     size: battery.BatterySize
@@ -56,9 +58,18 @@ def resolve_controller(name: str) -> tuple[walking.WalkingController | None, str
             f"checkpoints/{config.DEFAULT_FILE} ({loaded.metadata.get('name', 'tuned gait')})",
         )
     if name == "residual":
-        return (
-            None,
-            "skipped: no trained residual policy is available (residual training has not produced one)",
+        found = residual_policy()
+        if found is None:
+            return None, (
+                f"skipped: checkpoints/{RESIDUAL_POLICY}.json does not exist yet "
+                "(no residual policy has been shipped)"
+            )
+        base, _, doc = found
+        training = doc.get("training", {})
+        return base.controller, (
+            f"checkpoints/{RESIDUAL_POLICY}.json: PPO residual ({training.get('iterations', '?')} "
+            f"iterations, {training.get('env_steps', 0) / 1e6:.1f} M steps) on "
+            f"{doc.get('base_controller_name', 'its base controller')}"
         )
     if name == "runtime":
         from hexapod_mjx.eval import runtime_eval
@@ -80,11 +91,20 @@ def evaluate(
     seed: int = battery.SEED,
     log: Callable[[str], None] = lambda _: None,
 ) -> Evaluation:
-    """Runs the battery for every available controller of `names`, in order."""
+    """Runs the battery for every available controller of `names`, in order.
+
+    When the residual policy is among them, the other MJX controllers run with its zero policy
+    (`walk.zero_policy`: the same network with a zero output layer, so their action is exactly
+    0 and the walk is the base controller's, bit for bit): every MJX controller then runs the
+    same compiled programs (`walk.closed_loop_scan` traces the controller's numbers and the
+    policy's weights), one compilation per floor instead of one per controller and floor.
+    """
     controllers: dict[str, walking.WalkingController] = {}
     results: dict[str, dict[str, battery.ScenarioResult]] = {}
     skipped: dict[str, str] = {}
     timings: dict[str, Any] = {}
+    found = residual_policy() if "residual" in names else None
+    shared = None if found is None else walk.zero_policy(found[1])
     for name in names:
         ctrl, note = resolve_controller(name)
         if ctrl is None:
@@ -96,10 +116,39 @@ def evaluate(
         if name == "runtime":
             results[name], parts = _run_runtime(size, seed, log)
         else:
-            results[name], parts = battery.run_battery(ctrl, size, seed, log)
+            policy = found[1] if name == "residual" else shared
+            results[name], parts = battery.run_battery(ctrl, size, seed, log, policy)
         timings[name] = {**parts, "total_s": time.perf_counter() - start}
         controllers[name] = ctrl
     return Evaluation(controllers, results, skipped, size, seed, timings)
+
+
+RESIDUAL_POLICY = "residual_policy"  # checkpoints/residual_policy.{json,npz,onnx}
+
+
+def residual_policy(
+    path: str | None = None,
+) -> tuple[config.ControllerFile, walk.ResidualPolicy, dict[str, Any]] | None:
+    """(base controller file, policy, metadata) of a policy exported by ``hexapod train``:
+    `path` is its ``policy.json`` (the ``policy.npz`` beside it holds the operations); default
+    the shipped ``checkpoints/residual_policy.json``. None when the default is not shipped."""
+    import json
+    import pathlib
+    from importlib import resources
+
+    from hexapod_mjx.runtime.policy import load_ops
+
+    if path is None:
+        meta = pathlib.Path(str(resources.files("hexapod_mjx.checkpoints") / f"{RESIDUAL_POLICY}.json"))
+        if not meta.is_file():
+            return None
+    else:
+        meta = pathlib.Path(path)
+    doc = json.loads(meta.read_text(encoding="utf-8"))
+    scale = {a["name"]: a["scale"] for a in doc["action"]}
+    ops = load_ops(meta.with_suffix(".npz"))
+    base = config.parse_controller_document(doc["base_controller"], f"{meta}: base_controller")
+    return base, walk.ResidualPolicy(ops, scale["foot_offset"], scale["current"]), doc
 
 
 def _runtime_controller_file() -> config.ControllerFile:

@@ -247,3 +247,35 @@ def plot_joint_frf(params, path: str, dpi: int = 80) -> None:
         ax.grid(alpha=0.3, which="both")
     a.legend(fontsize=7)
     _save(fig, path, dpi)
+
+
+def plot_learning_curve(history: list[dict], path: str, control_dt: float, dpi: int = 80) -> None:
+    """Residual training over wall-clock minutes (a ``hexapod train`` ``history.json``): mean
+    episode return and length, falls per robot-minute (smoothed over 20 iterations) with the
+    push curriculum's level, and the policy's action std."""
+    if not history:
+        raise ValueError("history: allowed: a non-empty list of iteration records")
+    plt = _pyplot()
+    minutes = np.array([h.get("wall_s", h["elapsed_s"]) for h in history]) / 60.0
+
+    def column(key: str) -> np.ndarray:
+        return np.array([h[key] for h in history], dtype=float)
+
+    def smooth(x: np.ndarray, n: int = 20) -> np.ndarray:
+        kernel = np.ones(min(n, len(x))) / min(n, len(x))
+        return np.convolve(x, kernel, mode="same")
+
+    fig, axes = plt.subplots(4, 1, figsize=(8, 8), sharex=True, constrained_layout=True)
+    axes[0].plot(minutes, column("mean_reward"))
+    axes[0].set_ylabel("mean episode return")
+    axes[1].plot(minutes, column("mean_episode_length") * control_dt)
+    axes[1].set_ylabel("mean episode length (s)")
+    axes[2].plot(minutes, smooth(column("fall_rate_per_robot_min")), label="falls / robot-min (smoothed)")
+    twin = axes[2].twinx()
+    twin.plot(minutes, column("push_scale"), color="tab:orange", label="push scale")
+    twin.set_ylabel("push scale", color="tab:orange")
+    axes[2].set_ylabel("falls / robot-min")
+    axes[3].plot(minutes, column("action_std"))
+    axes[3].set_ylabel("action std")
+    axes[3].set_xlabel("training time (min, wall clock)")
+    _save(fig, path, dpi)

@@ -18,7 +18,7 @@ import numpy as np
 from hexapod_mjx import actuator, sensors
 from hexapod_mjx import constants as C
 from hexapod_mjx.controllers import gait, walking
-from hexapod_mjx.eval.walk import Segment, WalkSeries, command_schedule
+from hexapod_mjx.eval.walk import ResidualPolicy, Segment, WalkSeries, command_schedule, policy_step
 from hexapod_mjx.sim import CONTACT_DISTANCE, HexapodSim, roll_pitch_from_quat
 
 
@@ -27,9 +27,14 @@ def _encoder(angle: np.ndarray, counts_per_rev: float) -> np.ndarray:
 
 
 def c_mujoco_walk(
-    ctrl: walking.WalkingController, segments: list[Segment], seconds: float, poses: np.ndarray
+    ctrl: walking.WalkingController,
+    segments: list[Segment],
+    seconds: float,
+    poses: np.ndarray,
+    policy: ResidualPolicy | None = None,
 ) -> WalkSeries:
-    """Walks one robot per start pose (robots, nq) in C MuJoCo under the NumPy controller.
+    """Walks one robot per start pose (robots, nq) in C MuJoCo under the NumPy controller (with
+    a residual `policy` on top: `eval.walk.policy_step`, the same function the MJX rollouts run).
 
     Returns:
       `WalkSeries` (ticks, robots, ...) of NumPy float64 arrays, recorded like
@@ -43,6 +48,7 @@ def c_mujoco_walk(
     act, sp = robot.actuator, robot.sensor
     motor_counts = sp.motor_encoder_counts * act.gear_ratio
     delay_steps = act.delay / robot.sim.sim_dt
+    home = (sim.home_qpos[sim.link_qpos], sim.home_qpos[sim.rotor_qpos])
     walks = []
     for pose in np.asarray(poses, float):
         d = mujoco.MjData(m)
@@ -52,6 +58,7 @@ def c_mujoco_walk(
         state = walking.init_walking(ctrl, np)
         current = np.zeros(C.NUM_JOINTS)
         rows = []
+        memory = None
         for t in range(ticks):
             meas = walking.Measurements(
                 _encoder(d.qpos[sim.link_qpos], sp.joint_encoder_counts),
@@ -60,7 +67,13 @@ def c_mujoco_walk(
                 roll_pitch_from_quat(d.xquat[sim.torso_id], xp=np),
             )
             command = gait.GaitCommand(*(np.asarray(f[t]) for f in commands))
-            state, command_current, info = walking.walking_step(state, meas, command, ctrl, np)
+            correction = None
+            if policy is not None:
+                memory = memory or (meas.joint_angle, meas.motor_angle, np.zeros(2 * C.NUM_JOINTS))
+                correction, memory = policy_step(
+                    policy, *meas, memory, state.gait.phase, command.velocity, home, robot.sim.ctrl_dt, np
+                )
+            state, command_current, info = walking.walking_step(state, meas, command, ctrl, np, correction)
             saturated = np.zeros(C.NUM_JOINTS, bool)
             for _ in range(sim.n_substeps):
                 history = np.concatenate([history[1:], command_current[None]], axis=0)

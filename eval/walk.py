@@ -17,10 +17,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hexapod_mjx.controllers import gait, walking
+from hexapod_mjx.controllers import gait, residual, walking
 from hexapod_mjx.envs.randomize import random_pose
 from hexapod_mjx.envs.task import TaskParams, fallen
 from hexapod_mjx.eval import metrics as M
+from hexapod_mjx.params import PoseParams, float_leaves, with_float_leaves
 from hexapod_mjx.sim import HexapodSim, PhysicsVariation, roll_pitch_from_quat, yaw_from_quat
 
 
@@ -55,6 +56,76 @@ class WalkSeries(NamedTuple):
     diverged: Any  # () the physics went non-finite (state frozen since, `SimState.diverged`)
 
 
+class ResidualPolicy(NamedTuple):
+    """A trained residual policy in the loop: its operation chain (`runtime.policy`, the exported
+    ONNX graph with the normalizer) and the action scales it was trained with (m, A)."""
+
+    ops: list
+    foot_offset_scale: float
+    current_scale: float
+
+
+def zero_policy(policy: ResidualPolicy) -> ResidualPolicy:
+    """`policy` with its output layer (the last MatMul and the Add after it) zeroed: the same
+    architecture, whose action is exactly 0 for any observation when what follows maps 0 to 0
+    (tanh, ELU, ReLU, identity; checked)."""
+    ops = list(policy.ops)
+    last = max(i for i, op in enumerate(ops) if op.kind == "MatMul")
+    tail = [op.kind for op in ops[last + 1 :]]
+    if any(kind not in ("Add", "Tanh", "Elu", "Relu", "Identity") for kind in tail):
+        raise ValueError(
+            f"zero_policy: operations {tail} after the output layer; allowed: Add and activations"
+        )
+    zeroed = [
+        op._replace(constant=np.zeros_like(op.constant)) if i >= last and op.kind in ("MatMul", "Add") else op
+        for i, op in enumerate(ops)
+    ]
+    return policy._replace(ops=zeroed)
+
+
+def policy_step(
+    policy: ResidualPolicy,
+    joint: Any,
+    motor: Any,
+    gyro: Any,
+    roll_pitch: Any,
+    memory: tuple[Any, Any, Any],
+    phase: Any,
+    command: Any,
+    home: tuple[Any, Any],
+    dt: float,
+    xp: Any,
+) -> tuple[walking.Residual, tuple[Any, Any, Any]]:
+    """One robot's residual for this tick and the policy's new memory, in namespace `xp` (the
+    MJX rollouts vmap it, the C MuJoCo walk calls it with NumPy).
+
+    The policy sees what the residual task's actor sees (`residual.sensed_observation`): encoder
+    angles relative to the `home` (joint, motor) pose, their finite-difference rates against the
+    last tick's readings, gyro, roll and pitch, the gait `phase`, the `command` (vx, vy, yaw rate)
+    and its last action; `memory` = (last joint, last motor readings, last action). Its action
+    (float32, as trained) is clipped to [-1, 1] and scaled by `residual.residual_from_action`,
+    as `envs.hexapod_env.HexapodEnv` does.
+    """
+    from hexapod_mjx.runtime.policy import apply_ops
+
+    prev_joint, prev_motor, last = memory
+    obs = residual.sensed_observation(
+        gyro=gyro,
+        roll_pitch=roll_pitch,
+        joint=joint - xp.asarray(home[0], joint.dtype),
+        motor=motor - xp.asarray(home[1], motor.dtype),
+        joint_rate=(joint - prev_joint) / dt,
+        motor_rate=(motor - prev_motor) / dt,
+        gait_phase=phase,
+        command=command,
+        last_action=last,
+        xp=xp,
+    )
+    action = xp.clip(apply_ops(policy.ops, obs.astype(xp.float32), xp), -1.0, 1.0).astype(joint.dtype)
+    correction = residual.residual_from_action(action, policy.foot_offset_scale, policy.current_scale)
+    return correction, (joint, motor, action)
+
+
 def command_schedule(
     ctrl: walking.WalkingController, segments: list[Segment], ticks: int
 ) -> gait.GaitCommand:
@@ -80,6 +151,7 @@ def walk_rollouts(
     sim: HexapodSim | None = None,
     variation: PhysicsVariation | None = None,
     force: Any = None,
+    policy: ResidualPolicy | None = None,
 ) -> tuple[list[dict], WalkSeries]:
     """Runs `batch` robots per command schedule, all schedules in one batch of
     ``batch * len(schedules)``; returns the metrics of each schedule and the whole series
@@ -89,6 +161,7 @@ def walk_rollouts(
       variation: the robots' `PhysicsVariation` with leading axis ``batch * len(schedules)``
         (payload, parameter shifts), or None for the nominal model.
       force: (ticks, batch * len(schedules), 3) horizontal pushes on the torso, N, or None.
+      policy: a residual policy on top of `ctrl` (`closed_loop_scan`), or None.
     """
     if not schedules:
         raise ValueError("schedules: allowed: a non-empty list of segment lists")
@@ -108,7 +181,7 @@ def walk_rollouts(
     state = sim.reset(rng, total, variation=variation, qpos=initial_poses(sim, total, seed))
     cstate = jax.vmap(lambda _: walking.init_walking(ctrl, jnp))(jnp.arange(total))
     force = None if force is None else jnp.asarray(force, sim.dtype)
-    series = closed_loop_scan(sim, ctrl, state, cstate, commands, force)
+    series = closed_loop_scan(sim, ctrl, state, cstate, commands, force, policy)
     series = jax.tree_util.tree_map(np.asarray, series)
     metrics = [
         walk_metrics(
@@ -139,29 +212,104 @@ def walk_rollout(
     return metrics[0], series
 
 
+# Compiled closed loops by static structure (see `closed_loop_scan`), oldest first.
+_PROGRAMS: dict[Any, Any] = {}
+MAX_PROGRAMS = 8
+
+
 def closed_loop_scan(
-    sim: HexapodSim, ctrl: walking.WalkingController, state, cstate, commands, force: Any = None
+    sim: HexapodSim,
+    ctrl: walking.WalkingController,
+    state,
+    cstate,
+    commands,
+    force: Any = None,
+    policy: ResidualPolicy | None = None,
 ) -> WalkSeries:
     """The controller in the loop with the simulator, one jitted `lax.scan` over the ticks.
 
     Args:
-      sim: the simulator. ctrl: the controller (closed over; its fields may be JAX tracers).
+      sim: the simulator. ctrl: the controller (its fields may be JAX tracers).
       state: `SimState` (batch). cstate: batched `WalkingState`. commands: `GaitCommand` with
         leading axes (ticks, batch).
       force: optional (ticks, batch, 3) external force on the torso (N, world frame, through
         ``xfrc_applied`` at its centre of mass) held during each tick: pushes.
+      policy: optional residual policy (`policy_step` every tick, its action added as in
+        `envs.hexapod_env.HexapodEnv`).
+
+    Compiled once per structure: the controller's float parameters (`params.float_leaves`: gait,
+    joint, body, contact and walking parameters; the robot stays static) and the policy's
+    weights are traced arguments, so controllers that differ only in their numbers (the
+    thesis's and a tuned gait) and policies of one architecture share one program; the robot
+    (model, terrain), dtype, the integer/string/bool settings, the policy's operation kinds and
+    shapes and whether there are pushes select it (the last `MAX_PROGRAMS` are kept).
     """
-    tick = jax.vmap(lambda s, m, c: walking.walking_step(s, m, c, ctrl, jnp))
+    leaves, static = float_leaves(ctrl, static=_static_path)
+    structure = None
+    if policy is not None:
+        kinds = tuple(
+            (op.kind, None if op.constant is None else np.shape(op.constant), op.alpha) for op in policy.ops
+        )
+        structure = (kinds, policy.foot_offset_scale, policy.current_scale)
+    # the standing pose only sets the model's home keyframe, which stepping does not read
+    model = dataclasses.replace(sim.params, pose=PoseParams())
+    key = (model, jnp.dtype(sim.dtype).name, static, structure, force is None)
+    run = _PROGRAMS.get(key)
+    if run is None:
+        run = _closed_loop_program(sim, ctrl, policy)
+        while len(_PROGRAMS) >= MAX_PROGRAMS:
+            _PROGRAMS.pop(next(iter(_PROGRAMS)))
+        _PROGRAMS[key] = run
+    weights = None if policy is None else [op.constant for op in policy.ops]
+    home = (sim.home_qpos[sim.link_qpos], sim.home_qpos[sim.rotor_qpos])
+    return run(leaves, weights, home, state, cstate, commands, force)
+
+
+def _static_path(path: tuple[str, ...]) -> bool:
+    """What selects a compiled closed loop: the robot (model, terrain, timing, actuators and
+    sensors) but its standing pose, which the controller reads as parameters."""
+    return len(path) == 2 and path[0] == "robot" and path[1] != "pose"
+
+
+def _closed_loop_program(sim: HexapodSim, template: walking.WalkingController, policy_template):
+    """The jitted closed loop of `closed_loop_scan` for controllers shaped like `template` and
+    policies shaped like `policy_template` (None: no policy)."""
     contact = jax.vmap(sim.foot_contact)
+    dt = template.robot.sim.ctrl_dt
 
     @jax.jit
-    def run(state, cstate, commands, force):
+    def run(leaves, weights, home, state, cstate, commands, force):
+        ctrl = with_float_leaves(template, leaves)
+        tick = jax.vmap(lambda s, m, c, res: walking.walking_step(s, m, c, ctrl, jnp, res))
+        policy = None
+        if policy_template is not None:
+            ops = [op._replace(constant=w) for op, w in zip(policy_template.ops, weights, strict=True)]
+            policy = policy_template._replace(ops=ops)
+        step_policy = jax.vmap(
+            lambda r, memory, phase, command: policy_step(
+                policy,
+                r.joint_angle,
+                r.motor_angle,
+                r.gyro,
+                r.roll_pitch,
+                memory,
+                phase,
+                command,
+                home,
+                dt,
+                jnp,
+            )
+        )
+
         def body(carry, inputs):
-            state, cstate = carry
+            state, cstate, memory = carry
             command, push = inputs
             r = state.readings
             meas = walking.Measurements(r.joint_angle, r.motor_angle, r.gyro, r.roll_pitch)
-            cstate, current, info = tick(cstate, meas, command)
+            res = None
+            if policy is not None:
+                res, memory = step_policy(r, memory, cstate.gait.phase, command.velocity)
+            cstate, current, info = tick(cstate, meas, command, res)
             if push is not None:
                 xfrc = state.data.xfrc_applied.at[:, sim.torso_id, :3].set(push)
                 state = state.replace(data=state.data.replace(xfrc_applied=xfrc))
@@ -184,11 +332,16 @@ def closed_loop_scan(
                 spring_deflection=sim.spring_deflection(state),
                 diverged=state.diverged,
             )
-            return (state, cstate), out
+            return (state, cstate, memory), out
 
-        return jax.lax.scan(body, (state, cstate), (commands, force))[1]
+        r = state.readings
+        memory = None
+        if policy is not None:
+            actions = jnp.zeros((r.joint_angle.shape[0], 2 * r.joint_angle.shape[1]), sim.dtype)
+            memory = (r.joint_angle, r.motor_angle, actions)
+        return jax.lax.scan(body, (state, cstate, memory), (commands, force))[1]
 
-    return run(state, cstate, commands, force)
+    return run
 
 
 def walk_metrics(ctrl: walking.WalkingController, segments: list[Segment], series: WalkSeries) -> dict:

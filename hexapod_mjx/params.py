@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -94,19 +95,23 @@ class Validated:
     """Mixin: checks every field against its metadata after construction.
 
     Fields holding JAX tracers (a parameter under ``jax.grad`` or ``vmap``, as gait tuning
-    does) cannot be range-checked and are accepted as they are; they are checked when a concrete
-    parameter set is built from them."""
+    does) cannot be range-checked and are accepted as they are, and the cross-field checks are
+    skipped for an object holding any; they are checked when a concrete parameter set is built
+    from them."""
 
     def __post_init__(self) -> None:
+        traced = False
         for f in dataclasses.fields(self):
             if not f.metadata:
                 continue
             value = getattr(self, f.name)
             elements = value if isinstance(value, tuple) else (value,)
             if any(_traced(v) for v in elements):
+                traced = True
                 continue
             _check_value(type(self).__name__, f.name, _concrete(value), dict(f.metadata))
-        self._check_relations()
+        if not traced:  # cross-field checks need every value
+            self._check_relations()
 
     def _check_relations(self) -> None:
         """Cross-field checks; subclasses override."""
@@ -649,6 +654,67 @@ class HexapodParams(Validated):
         return dataclasses.replace(self, **updates)
 
 
+def _is_number(value: Any) -> bool:
+    """A float-valued leaf: a Python or NumPy float, or a JAX array/tracer (not a bool or int)."""
+    if isinstance(value, bool):
+        return False
+    return isinstance(value, (float, np.floating)) or hasattr(value, "aval")
+
+
+def float_leaves(
+    obj: Any, static: Callable[[tuple[str, ...]], bool] = lambda path: False
+) -> tuple[dict[tuple[str, ...], Any], tuple]:
+    """Splits a nested parameter dataclass into its float values and its static rest.
+
+    Returns ``(leaves, static)``: `leaves` maps each float field's path (a tuple-of-floats field
+    is one leaf) to its value; `static` is a hashable description of everything else (the
+    paths of the leaves and every int, str and bool field), so two objects with equal `static`
+    differ only in their floats. A field whose path `static` accepts goes to `static` whole. With
+    `with_float_leaves` a jitted function can take the floats as traced arguments and compile
+    once for every parameter set of the same structure.
+    """
+    leaves: dict[tuple[str, ...], Any] = {}
+    rest: list[Any] = []
+
+    def walk(o: Any, path: tuple[str, ...]) -> None:
+        for f in dataclasses.fields(o):
+            value, where = getattr(o, f.name), (*path, f.name)
+            if static(where):
+                rest.append((where, value))
+            elif dataclasses.is_dataclass(value):
+                walk(value, where)
+            elif _is_number(value) or (
+                isinstance(value, tuple) and value and all(_is_number(v) for v in value)
+            ):
+                leaves[where] = value
+                rest.append((where, "float", len(value) if isinstance(value, tuple) else None))
+            else:
+                rest.append((where, value))
+
+    walk(obj, ())
+    return leaves, tuple(rest)
+
+
+def with_float_leaves(obj: Any, leaves: dict[tuple[str, ...], Any]) -> Any:
+    """`obj` with the float fields at the paths of `leaves` replaced (tuple fields from the
+    elements of an array or sequence); the inverse of `float_leaves`."""
+
+    def build(o: Any, path: tuple[str, ...]) -> Any:
+        changes = {}
+        for f in dataclasses.fields(o):
+            value, where = getattr(o, f.name), (*path, f.name)
+            if where in leaves:
+                new = leaves[where]
+                changes[f.name] = (
+                    tuple(new[i] for i in range(len(value))) if isinstance(value, tuple) else new
+                )
+            elif dataclasses.is_dataclass(value) and any(k[: len(where)] == where for k in leaves):
+                changes[f.name] = build(value, where)
+        return dataclasses.replace(o, **changes) if changes else o
+
+    return build(obj, ())
+
+
 def to_dict(obj: Any) -> dict[str, Any]:
     """A nested parameter dataclass as plain JSON-ready data (tuples become lists).
 
@@ -661,7 +727,7 @@ def to_dict(obj: Any) -> dict[str, Any]:
         if dataclasses.is_dataclass(value):
             out[f.name] = to_dict(value)
         elif isinstance(value, tuple):
-            out[f.name] = [float(v) for v in value]
+            out[f.name] = [v if isinstance(v, int) and not isinstance(v, bool) else float(v) for v in value]
         elif isinstance(value, (bool, str)):
             out[f.name] = value
         else:
@@ -694,7 +760,10 @@ def from_dict(cls: type, data: dict[str, Any], where: str | None = None) -> Any:
         elif typing.get_origin(hint) is tuple:
             if not isinstance(value, (list, tuple)):
                 raise ValueError(f"{target} = {value!r}; expected a list of numbers")
-            kwargs[name] = tuple(float(v) for v in value)
+            ints = typing.get_args(hint)[:1] == (int,)  # tuple[int, ...]: widths, counts
+            if ints and any(isinstance(v, bool) or not isinstance(v, int) for v in value):
+                raise ValueError(f"{target} = {value!r}; expected a list of integers")
+            kwargs[name] = tuple(int(v) if ints else float(v) for v in value)
         elif hint is bool or hint is str:
             if not isinstance(value, hint):
                 raise ValueError(f"{target} = {value!r}; expected a {hint.__name__}")

@@ -19,7 +19,7 @@ import sys
 import numpy as np
 import pytest
 
-from hexapod_mjx.eval import battery, runtime_eval
+from hexapod_mjx.eval import battery, evaluate, runtime_eval
 from hexapod_mjx.eval.walk import Segment
 from hexapod_mjx.sim import HexapodSim
 
@@ -37,9 +37,9 @@ FIGURES = (
 
 @pytest.fixture(scope="module")
 def quick_report(tmp_path_factory):
-    """`hexapod eval --quick`: the thesis controller, the runtime (when it imports) and the
-    residual policy (skipped: none is trained). The tuned gait runs the same code path as the
-    thesis controller and would double the test's time, so it is left out."""
+    """`hexapod eval --quick`: the thesis controller, the shipped residual policy (skipped
+    when none is shipped) and the runtime (when it imports). The tuned gait runs the thesis
+    controller's code path and compiled programs, so it is left out to save its run time."""
     out = tmp_path_factory.mktemp("eval") / "report"
     env = {
         **os.environ,
@@ -72,12 +72,20 @@ def test_quick_report_writes_metrics_for_every_scenario(quick_report):
     run = json.loads((out / "run.json").read_text())
     # controller -> scenario -> metric -> {mean, std, n}; what is not available is skipped, with why
     runtime = runtime_eval.runtime_available() is None
-    assert list(metrics) == ["default", "runtime"] if runtime else ["default"]
-    assert set(run["skipped"]) == {"residual"} | (set() if runtime else {"runtime"})
+    residual = evaluate.residual_policy() is not None
+    evaluated = ["default"] + (["residual"] if residual else []) + (["runtime"] if runtime else [])
+    assert list(metrics) == evaluated
+    assert set(run["skipped"]) == {"residual", "runtime"} - set(evaluated)
     assert all(run["skipped"].values())
     per = metrics["default"]
     expected = {s.name for s in battery.scenarios(battery.QUICK)} | {"sim_to_sim_c"}
     assert set(per) == expected == set(run["scenarios"])
+    if residual:  # the whole battery, with the policy in the MJX and the C MuJoCo loops
+        assert set(metrics["residual"]) == expected
+        assert metrics["residual"]["nominal"]["survival"]["mean"] == 1.0
+        assert metrics["residual"]["nominal"]["speed_mps"]["mean"] == pytest.approx(
+            battery.NOMINAL_SPEED, rel=0.25
+        )
     for scenario, values in per.items():
         assert set(values) == set(battery.METRIC_UNITS), scenario
         assert values["survival"]["n"] == (1 if scenario == "sim_to_sim_c" else battery.QUICK.robots)

@@ -8,6 +8,8 @@
                              and bounds, control dt, joint and motor order, the base controller
                              (a full controller document), the task's scales, training summary,
                              versions, sha256 of policy.onnx
+    policy.npz               the same graph as plain operations and weights (`runtime.policy`,
+                             NumPy only: what the evaluation and the runtime read)
     recorded_observations.npz  observations from the training batch and the torch policy's
                              actions on them (the equality check's data)
 
@@ -36,6 +38,7 @@ from hexapod_mjx.training.residual_train import Trainer, task_params
 FORMAT = "hexapod-mjx residual policy"
 SCHEMA = 1
 ONNX = "policy.onnx"
+OPS = "policy.npz"
 METADATA = "policy.json"
 RECORDED = "recorded_observations.npz"
 # float32 torch against float64 NumPy on the same weights
@@ -75,6 +78,7 @@ def metadata(trainer: Trainer, onnx_path: Path, input_name: str, output_name: st
         "joint_order": list(C.LINK_JOINTS),
         "motor_order": list(C.ROTOR_JOINTS),
         "base_controller": controller_document(*base),
+        "base_controller_name": trainer.base_name,
         "task": to_dict(task),
         "training": {
             "config": to_dict(trainer.cfg),
@@ -110,8 +114,10 @@ def export_policy(trainer: Trainer, out_dir: str | Path, observations: np.ndarra
     trainer.runner.export_policy_to_onnx(str(out), ONNX)
     onnx_path = out / ONNX
     policy_ops.save_self_contained(onnx_path, onnx_path)  # one file: weights inlined
+    onnx_path.with_name(ONNX + ".data").unlink(missing_ok=True)  # torch's external weights
     ops, input_name, output_name, n_in, n_out = policy_ops.ops_from_onnx(onnx_path)
     numpy_policy = policy_ops.MlpPolicy(ops, n_in, n_out)
+    policy_ops.save_ops(out / OPS, ops)
     expected = torch_actions(trainer, observations)
     exported = np.stack([numpy_policy(o.astype(np.float64)).copy() for o in observations])
     error = float(np.max(np.abs(exported - expected)))

@@ -151,6 +151,11 @@ class Trainer:
         self.cfg = cfg
         self.run_dir = Path(run_dir)
         self.base = base or controller_config.default_controller()
+        self.base_name = (
+            f"the tuned gait (checkpoints/{controller_config.DEFAULT_FILE})"
+            if base is None
+            else str(base.metadata.get("name", "a given controller file"))
+        )
         seed_everything(cfg.seed)
         self.env = env if env is not None else make_env(cfg, self.base)
         if env is not None:
@@ -198,6 +203,7 @@ class Trainer:
                 "env_steps": float(logger.tot_timesteps),
                 "steps_per_s": (logger.tot_timesteps - clock[1]) / (now - clock[0]),
                 "elapsed_s": self.elapsed,
+                "wall_s": self.wall_seconds,
             }
             clock[:] = [now, logger.tot_timesteps]
             self.history.append(row)
@@ -277,13 +283,15 @@ def run(
     run_dir: str | Path,
     resume: bool = False,
     progress: Callable[[dict[str, float]], None] | None = None,
+    env: RslRlVecEnv | None = None,
 ) -> Trainer:
     """Trains until the budget or ``max_iterations`` is spent, checkpointing every
     ``save_interval`` iterations (see the module docstring). Returns the trainer.
 
     The budget is the run's total wall clock, construction and compilation included, summed
     over resumed processes. With ``resume`` the run's stored config is used, except
-    ``budget_minutes`` and ``max_iterations``, which come from `cfg` (to extend a run).
+    ``budget_minutes`` and ``max_iterations``, which come from `cfg` (to extend a run). `env`:
+    an existing batch to reuse (`Trainer`).
     """
     run_dir = Path(run_dir)
     meta_path = run_dir / META
@@ -298,7 +306,7 @@ def run(
             f"{run_dir} already holds a training run ({META}); resume it with --resume or choose "
             "another --run-dir"
         )
-    trainer = Trainer(cfg, run_dir)
+    trainer = Trainer(cfg, run_dir, env)
     if resume:
         trainer.restore()
     else:

@@ -60,7 +60,7 @@ def config_from_args(args: argparse.Namespace):
 def progress_line(row: dict[str, float], budget_s: float) -> str:
     """One iteration as a line: iteration, time against budget, return, falls, pushes, speed."""
     return (
-        f"[train] it {row['iteration']:5d}  {row['elapsed_s'] / 60:6.1f}/{budget_s / 60:.0f} min  "
+        f"[train] it {row['iteration']:5d}  {row['wall_s'] / 60:6.1f}/{budget_s / 60:.0f} min  "
         f"reward {row['mean_reward']:8.2f}  ep len {row['mean_episode_length']:7.1f}  "
         f"falls {row['fall_rate_per_robot_min']:5.2f}/robot-min  push x{row['push_scale']:.2f}  "
         f"std {row['action_std']:.3f}  {row['steps_per_s']:6.0f} steps/s"
@@ -92,6 +92,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"[train] {run_dir}: building the env and compiling ...", file=sys.stderr, flush=True)
         trainer = residual_train.run(config, run_dir, resume=bool(args.resume), progress=progress)
         onnx = residual_export.export_policy(trainer, run_dir / "export")
+        if trainer.history:
+            from hexapod_mjx.eval.plots import plot_learning_curve
+
+            plot_learning_curve(trainer.history, str(run_dir / "learning_curve.png"), trainer.env.env.dt)
         summary: dict[str, Any] = {
             "run_dir": str(run_dir),
             "iterations": trainer.iteration,

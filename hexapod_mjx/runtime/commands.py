@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import pathlib
 import signal
 import sys
 from typing import Any
@@ -54,14 +55,41 @@ def default_controller_file():
         return config.thesis_controller()
 
 
+def policy_training_metadata(policy_onnx: str) -> dict | None:
+    """The ``policy.json`` that ``hexapod train`` writes beside its ONNX file, or None."""
+    path = pathlib.Path(policy_onnx).with_name("policy.json")
+    if not path.is_file():
+        return None
+    doc = json.loads(path.read_text(encoding="utf-8"))
+    if not isinstance(doc, dict) or doc.get("format") != "hexapod-mjx residual policy":
+        raise ValueError(f"export: {path} is not a residual policy metadata file")
+    return doc
+
+
 def run_export(args: argparse.Namespace) -> int:
-    """Writes the bundle and prints its manifest."""
+    """Writes the bundle and prints its manifest.
+
+    With a policy from ``hexapod train`` (its ``policy.json`` beside the ONNX file), the action
+    scales and, unless ``--params`` is given, the base controller come from that file, so the
+    bundle runs the policy on the controller it was trained on; other ONNX files get the residual
+    task's default scales."""
     from hexapod_mjx.controllers import config
     from hexapod_mjx.runtime import bundle
 
-    controller = config.load_controller(args.params) if args.params else default_controller_file()
+    trained = policy_training_metadata(args.policy) if args.policy else None
+    if args.params:
+        controller = config.load_controller(args.params)
+    elif trained is not None:
+        controller = config.parse_controller_document(
+            trained["base_controller"], "policy.json base_controller"
+        )
+    else:
+        controller = default_controller_file()
     scales = None
-    if args.policy:
+    if trained is not None:
+        scale_of = {a["name"]: a["scale"] for a in trained["action"]}
+        scales = bundle.PolicyScales(scale_of["foot_offset"], scale_of["current"])
+    elif args.policy:
         from hexapod_mjx.envs.task import TaskParams  # the scales the residual task trains with
 
         task = TaskParams()
@@ -75,6 +103,7 @@ def run_export(args: argparse.Namespace) -> int:
 def add_run_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``hexapod run``."""
     from hexapod_mjx.cli import positive_float_arg as _positive  # here: hexapod_mjx.cli imports us
+    from hexapod_mjx.runtime.controller import TICK_BACKENDS
 
     parser.add_argument("--bundle", required=True, metavar="DIR", help="bundle from hexapod export")
     parser.add_argument("--hardware", choices=HARDWARE, default="mujoco")
@@ -99,6 +128,12 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rt-priority", type=int, default=80, choices=range(1, 100), metavar="1-99")
     parser.add_argument("--cpu", type=int, default=None, help="with --realtime: the CPU (default: the last)")
     parser.add_argument("--quiet", action="store_true", help="no status line")
+    parser.add_argument(
+        "--tick-backend",
+        choices=TICK_BACKENDS,
+        default="numpy",
+        help="the walking tick in NumPy, or compiled by XLA at startup (needs JAX; see runtime.xla_tick)",
+    )
 
 
 def _hardware(args: argparse.Namespace, robot: Any, dt: float):
@@ -172,7 +207,7 @@ def run_run(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"hexapod run: refusing to run: {e}", file=sys.stderr)
         return 2
-    controller = RuntimeController(bundle)
+    controller = RuntimeController(bundle, tick_backend=args.tick_backend)
     hardware = _hardware(args, controller.robot, controller.dt)
     ticks = len(hardware.records) if args.hardware == "replay" else int(round(args.seconds / controller.dt))
     paced = not args.free_run

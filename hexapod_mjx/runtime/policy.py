@@ -4,7 +4,9 @@ rsl-rl exports its actor as ONNX with the observation normalizer baked in: ``(ob
 (std + eps)`` (Sub, Div), then per layer ``Gemm`` (x W^T + b) and an activation (ELU by default).
 `ops_from_onnx` (export time; needs the ``onnx`` package) turns such a graph into a list of plain
 operations with their constants, saved as ``policy.npz`` next to the ONNX file in the bundle;
-`MlpPolicy` (runtime; NumPy only) evaluates that list in float64. Graphs with anything but a
+`MlpPolicy` (runtime; NumPy only) evaluates that list in float64 with preallocated buffers;
+`apply_ops` is the same chain as a pure function of any array namespace ``xp`` (batched; the
+evaluation runs the policy inside its jitted JAX rollouts with it). Graphs with anything but a
 chain of the operations in `OPS` are refused with the node that is not supported.
 """
 
@@ -112,6 +114,32 @@ def load_ops(path: str | os.PathLike) -> list[PolicyOp]:
             constant = z[f"constant_{i}"] if kind in BINARY_OPS else None
             ops.append(PolicyOp(kind, constant, float(alphas[i])))
     return ops
+
+
+def apply_ops(ops: list[PolicyOp], x: Any, xp: Any = np) -> Any:
+    """The chain on observations (..., input_size) -> actions (..., output_size), in namespace
+    `xp` (NumPy or jax.numpy; jit- and vmap-safe). Same operations as `MlpPolicy`."""
+    for op in ops:
+        kind, c = op.kind, op.constant
+        if kind == "MatMul":
+            x = x @ xp.asarray(c, x.dtype)
+        elif kind == "Add":
+            x = x + xp.asarray(c, x.dtype)
+        elif kind == "Sub":
+            x = x - xp.asarray(c, x.dtype)
+        elif kind == "Mul":
+            x = x * xp.asarray(c, x.dtype)
+        elif kind == "Div":
+            x = x / xp.asarray(c, x.dtype)
+        elif kind == "Elu":
+            x = xp.where(x > 0, x, op.alpha * xp.expm1(xp.minimum(x, 0.0)))
+        elif kind == "Relu":
+            x = xp.maximum(x, 0.0)
+        elif kind == "Tanh":
+            x = xp.tanh(x)
+        elif kind != "Identity":
+            raise ValueError(f"policy operation {kind!r}; allowed: {', '.join(OPS)}")
+    return x
 
 
 class MlpPolicy:

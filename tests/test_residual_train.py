@@ -1,0 +1,182 @@
+"""Residual training (`hexapod_mjx.training.residual_*`): the zero-start bounded actor, seeded
+reproducibility, exact resume, the budgeted run with its checkpoints, the push curriculum, and
+the ONNX export against torch (onnxruntime and the runtime's NumPy evaluator). One batch of 8
+robots over the tuned gait, compiled once for the module; tiny networks and 4-step iterations."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from types import SimpleNamespace
+
+import numpy as np
+import onnxruntime
+import pytest
+import torch
+from tensordict import TensorDict
+
+from hexapod_mjx.controllers import config
+from hexapod_mjx.training import residual_export, residual_train
+from hexapod_mjx.training.residual_config import TrainConfig
+from hexapod_mjx.training.residual_policy import ResidualActor
+
+CFG = TrainConfig(
+    num_envs=8,
+    num_steps_per_env=4,
+    num_mini_batches=2,
+    num_learning_epochs=2,
+    save_interval=2,
+    actor_hidden=(32, 32),
+    critic_hidden=(32, 32),
+)
+
+
+@pytest.fixture(scope="module")
+def env():
+    return residual_train.make_env(CFG)
+
+
+def parameters(trainer):
+    return {k: v.clone() for k, v in trainer.parameters().items()}
+
+
+def test_first_policy_is_the_base_and_the_mean_stays_bounded(env, tmp_path):
+    trainer = residual_train.Trainer(CFG, tmp_path, env)
+    actor = trainer.runner.alg.actor
+    assert isinstance(actor, ResidualActor)
+    obs = env.get_observations()
+    random_obs = TensorDict({"state": 10 * torch.randn(64, obs["state"].shape[1])}, batch_size=[64])
+    with torch.inference_mode():
+        assert torch.count_nonzero(actor(obs)) == 0 and torch.count_nonzero(actor(random_obs)) == 0
+    last = [m for m in actor.mlp if isinstance(m, torch.nn.Linear)][-1]
+    with torch.no_grad():
+        last.weight.fill_(50.0)  # a wildly large head still gives a mean inside (-1, 1)
+        out = actor(random_obs)
+    assert out.abs().max() <= 1.0 and out.abs().max() > 0.99
+
+
+def test_same_seed_same_parameters_other_seed_others(env, tmp_path):
+    runs = {}
+    for name, seed in (("a", 3), ("b", 3), ("c", 4)):
+        trainer = residual_train.Trainer(dataclasses.replace(CFG, seed=seed), tmp_path / name, env)
+        trainer.learn(2)
+        runs[name] = parameters(trainer)
+    assert runs["a"].keys() == runs["b"].keys()
+    assert all(torch.equal(runs["a"][k], runs["b"][k]) for k in runs["a"])
+    assert not all(torch.equal(runs["a"][k], runs["c"][k]) for k in runs["a"])
+
+
+def test_resume_continues_the_run_that_did_not_stop(env, tmp_path):
+    straight = residual_train.Trainer(CFG, tmp_path / "run", env)
+    straight.learn(2)
+    straight.save()
+    straight.learn(1)
+    expected = parameters(straight)
+    resumed = residual_train.Trainer(CFG, tmp_path / "run", env)
+    resumed.restore()
+    assert resumed.iteration == 2 and resumed.curriculum.level == straight.history[1]["push_scale"]
+    resumed.learn(1)
+    got = parameters(resumed)
+    assert all(torch.equal(expected[k], got[k]) for k in expected)
+
+
+def test_run_stops_at_max_iterations_checkpoints_and_refuses_to_overwrite(env, tmp_path):
+    cfg = dataclasses.replace(CFG, max_iterations=3)
+    rows = []
+    trainer = residual_train.run(cfg, tmp_path, progress=rows.append, env=env)
+    assert trainer.iteration == 3 and [r["iteration"] for r in rows] == [1, 2, 3]
+    assert sorted(p.name for p in tmp_path.glob("model_*.pt")) == ["model_3.pt"]  # the latest only
+    assert not list((tmp_path / "tensorboard").glob("model_*.pt"))
+    assert list((tmp_path / "tensorboard").glob("events.out.tfevents.*"))
+    meta = json.loads((tmp_path / residual_train.META).read_text())
+    assert meta["config"]["max_iterations"] == 3 and "rsl-rl-lib" in meta["versions"]
+    history = json.loads((tmp_path / residual_train.HISTORY).read_text())
+    assert [h["env_steps"] for h in history] == [32.0, 64.0, 96.0]
+    with pytest.raises(FileExistsError, match="resume"):
+        residual_train.run(cfg, tmp_path, env=env)
+    longer = dataclasses.replace(cfg, max_iterations=4)
+    assert residual_train.run(longer, tmp_path, resume=True, env=env).iteration == 4
+
+
+def test_export_onnx_equals_torch_on_recorded_observations(env, tmp_path):
+    trainer = residual_train.Trainer(CFG, tmp_path / "run", env)
+    trainer.learn(3)
+    # a policy that is visibly not zero any more: perturb the head as training would
+    head = [m for m in trainer.runner.alg.actor.mlp if isinstance(m, torch.nn.Linear)][-1]
+    with torch.no_grad():
+        head.weight.add_(0.05 * torch.randn_like(head.weight))
+    onnx_path = residual_export.export_policy(trainer, tmp_path / "export")
+    recorded = np.load(tmp_path / "export" / residual_export.RECORDED)
+    obs, torch_actions = recorded["observations"], recorded["actions"]
+    assert obs.shape == (CFG.num_envs, 118) and np.abs(torch_actions).max() > 1e-3
+    session = onnxruntime.InferenceSession(str(onnx_path))
+    name = session.get_inputs()[0].name  # rsl-rl exports one observation per call (batch 1)
+    onnx_actions = np.concatenate([session.run(None, {name: o[None]})[0] for o in obs])
+    np.testing.assert_allclose(onnx_actions, torch_actions, atol=1e-6)
+    doc = json.loads((tmp_path / "export" / residual_export.METADATA).read_text())
+    task = residual_train.task_params(CFG)
+    assert doc["observation_size"] == 118 and doc["action_size"] == 36
+    assert [a["scale"] for a in doc["action"]] == [task.foot_offset_scale, task.current_scale]
+    assert doc["control_dt"] == 0.004 and len(doc["joint_order"]) == len(doc["motor_order"]) == 18
+    assert doc["export_check"]["max_abs_error"] <= residual_export.EXPORT_TOLERANCE
+    assert config.parse_controller_document(doc["base_controller"]).controller == trainer.base.controller
+
+
+class _FakeEnv:
+    """Stands in for RslRlVecEnv: a given fraction of robots falls each step."""
+
+    def __init__(self, n=10):
+        self.num_envs, self.num_actions, self.max_episode_length = n, 36, 100
+        self.device, self.cfg, self.push_scale = torch.device("cpu"), {}, 1.0
+        self.env = SimpleNamespace(dt=0.004)
+        self.episode_length_buf = torch.zeros(n, dtype=torch.long)
+        self.fall_fraction = 0.0
+
+    def step(self, actions):
+        log = {"Metrics/terminated": torch.tensor(self.fall_fraction)}
+        return None, None, None, {"log": log}
+
+
+def test_push_curriculum_promotes_demotes_and_stays_in_range():
+    cfg = TrainConfig(num_steps_per_env=10, curriculum_start=0.5, curriculum_step=0.25)
+    fake = _FakeEnv()
+    cur = residual_train.PushCurriculum(fake, cfg)
+    assert fake.push_scale == 0.5
+    for _ in range(10 * 5):  # no falls: promoted every iteration, never above 1
+        cur.step(None)
+    assert cur.level == fake.push_scale == 1.0
+    # one robot of ten falls every step: 1 fall / (10 robots x 4 ms) = 1500 falls per robot-minute
+    fake.fall_fraction = 0.1
+    for k in range(10):
+        _, _, _, extras = cur.step(None)
+        assert cur.level == (1.0 if k < 9 else 0.75)
+    assert cur.fall_rate == pytest.approx(1500.0)
+    assert float(extras["log"]["Curriculum/push_scale"]) == 0.75
+    for _ in range(10 * 5):
+        cur.step(None)
+    assert cur.level == cfg.curriculum_start  # never below the start
+    cur.episode_length_buf = torch.ones(10, dtype=torch.long)  # the runner's assignment reaches the env
+    assert fake.episode_length_buf.sum() == 10
+
+
+@pytest.mark.parametrize(
+    "changes, field",
+    [
+        (dict(num_envs=0), "num_envs"),
+        (dict(num_mini_batches=5), "num_mini_batches"),
+        (dict(promote_fall_rate=3.0), "promote_fall_rate"),
+        (dict(actor_hidden=()), "actor_hidden"),
+        (dict(push_force=600.0), "push_force"),
+        (dict(activation="gelu"), "activation"),
+    ],
+)
+def test_config_errors_name_the_field(changes, field):
+    with pytest.raises(ValueError, match=f"TrainConfig.{field}"):
+        TrainConfig(**changes)
+
+
+def test_push_scale_is_checked(env):
+    with pytest.raises(ValueError, match=r"push_scale = 1.5; allowed range: \[0, 1\]"):
+        env.push_scale = 1.5
+    with pytest.raises(ValueError, match="push_scale"):
+        env.push_scale = float("nan")
