@@ -15,7 +15,10 @@ thesis's robot layer (section 6.2.3). One job per module:
 * `safety`: limits, the fault supervisor and its events; `bringup`: the staged start;
 * `policy`: the residual MLP in NumPy; `controller`: one control tick; `tick_log`: the per-tick
   binary log; `loop`: the fixed-rate loop, real-time settings and timing statistics;
+* `xla_tick`: the optional compiled walking tick (``--tick-backend xla``: the same controller
+  source traced with ``jax.numpy`` and compiled ahead of time, float64);
 * `commands`: the ``hexapod export``, ``hexapod run`` and ``hexapod hw-sim`` subcommands.
 
-Nothing here imports JAX or torch (a test checks it in a fresh process).
+Nothing here imports JAX or torch (a test checks it in a fresh process) except `xla_tick`, which
+only the ``xla`` tick backend imports.
 """

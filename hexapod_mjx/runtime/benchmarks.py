@@ -1,16 +1,23 @@
 """Benchmarks of the runtime (they print JSON; not tests): tick compute time and sim-to-sim walking.
 
-    python -m hexapod_mjx.runtime.benchmarks tick [--seconds S] [--json FILE]
+    python -m hexapod_mjx.runtime.benchmarks tick [--seconds S] [--backends numpy,xla] [--cpu N]
+        [--json FILE]
     python -m hexapod_mjx.runtime.benchmarks sim2sim [--seeds 10] [--seconds 10] [--json FILE]
 
 ``tick``: the update of one tick (`loop.LoopResult.compute_ns`: counts to angles, supervisor,
 controller, command limit) on the `mujoco` backend, free-running, in the walking stage, for the
 bundle as exported and for the same bundle with a residual MLP (118-256-128-36, ELU, normalizer,
 the rsl-rl layout, random weights: `random_policy_onnx`), and the same at 1 kHz
-(``ctrl_dt = sim_dt = 1 ms``), paced, with its overruns. ``sim2sim``: the bundle walks on the
-`mujoco` backend in-process and over `udp` against ``hexapod hw-sim`` in another process, one run
-per seed, against `eval.walk.walk_rollout` in MJX for the same controller, command and number of
-robots (speed after the first gait cycle; falls by `envs.task.fallen`).
+(``ctrl_dt = sim_dt = 1 ms``), paced, with its overruns; each with every tick backend
+(``--backends numpy,xla``), side by side in one process, with its startup time (the xla
+backend compiles then); ``--cpu N`` pins the process, every thread, to CPU N first (as
+``hexapod run --realtime`` does). With the xla backend the process runs JAX's CPU computations on
+the calling thread (`xla_tick.prefer_inline_execution`, as ``hexapod run`` does).
+
+``sim2sim``: the bundle walks on the `mujoco` backend in-process and over `udp` against
+``hexapod hw-sim`` in another process, one run per seed, against `eval.walk.walk_rollout` in MJX
+for the same controller, command and number of robots (speed after the first gait cycle; falls by
+`envs.task.fallen`).
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ import platform
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -32,13 +40,20 @@ import numpy as np
 
 from hexapod_mjx.runtime import bundle as B
 from hexapod_mjx.runtime.bringup import Stage
-from hexapod_mjx.runtime.controller import RuntimeController
-from hexapod_mjx.runtime.loop import percentile_us, run_loop, summary
+from hexapod_mjx.runtime.controller import TICK_BACKENDS, RuntimeController
+from hexapod_mjx.runtime.loop import percentile_us, pin_process, run_loop, summary
 from hexapod_mjx.runtime.mujoco_backend import MujocoHardware
 
 
+def _installed_version(package: str) -> str | None:
+    try:
+        return importlib.metadata.version(package)
+    except importlib.metadata.PackageNotFoundError:
+        return None
+
+
 def _machine() -> dict[str, Any]:
-    versions = {p: importlib.metadata.version(p) for p in ("numpy", "mujoco", "hexapod-mjx")}
+    versions = {p: _installed_version(p) for p in ("numpy", "mujoco", "jax", "jaxlib", "hexapod-mjx")}
     return {
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "cpu_count": os.cpu_count(),
@@ -87,8 +102,10 @@ def random_policy_onnx(path: Path, hidden: tuple[int, ...] = (256, 128), seed: i
     return path
 
 
-def _tick_times(bundle: B.Bundle, seconds: float, paced: bool) -> dict[str, Any]:
-    controller = RuntimeController(bundle)
+def _tick_times(bundle: B.Bundle, seconds: float, paced: bool, tick_backend: str) -> dict[str, Any]:
+    started = time.perf_counter()
+    controller = RuntimeController(bundle, tick_backend=tick_backend)
+    startup = time.perf_counter() - started
     hardware = MujocoHardware(controller.robot, seed=0)
     hardware.open()
     result = run_loop(hardware, controller, int(round(seconds / controller.dt)), paced=paced)
@@ -96,24 +113,37 @@ def _tick_times(bundle: B.Bundle, seconds: float, paced: bool) -> dict[str, Any]
     compute = result.compute_ns[: result.ticks][walk]
     out = summary(result, controller, paced)
     return {
+        "tick_backend": tick_backend,
         "control_hz": round(1.0 / controller.dt),
         "paced": paced,
+        "startup_s": round(startup, 2),
         "walking_ticks": int(walk.sum()),
         "tick_compute_us_p50": percentile_us(compute, 50),
         "tick_compute_us_p99": percentile_us(compute, 99),
+        "tick_compute_us_max": float(compute.max() / 1e3) if len(compute) else float("nan"),
         "overruns": out["overruns"],
         "faults": out["faults"],
     }
 
 
-def tick_benchmark(seconds: float) -> dict[str, Any]:
-    """Tick compute p50/p99 with and without the policy, at the bundle's rate and at 1 kHz."""
+def tick_benchmark(
+    seconds: float, backends: tuple[str, ...] = TICK_BACKENDS, cpu: int | None = None
+) -> dict[str, Any]:
+    """Tick compute p50/p99/max with and without the policy, at the bundle's rate and at 1 kHz, for
+    each tick backend (run one after the other on the same bundle), pinned to `cpu` if given."""
     from hexapod_mjx.runtime.commands import default_controller_file
+
+    if cpu is not None:
+        pin_process(cpu)
+    if "xla" in backends:
+        from hexapod_mjx.runtime import xla_tick
+
+        xla_tick.prefer_inline_execution()
 
     base = default_controller_file()
     fast_robot = base.controller.robot.replace(sim=dict(sim_dt=0.001, ctrl_dt=0.001))
     fast = base._replace(controller=dataclasses.replace(base.controller, robot=fast_robot))
-    results: dict[str, Any] = {"machine": _machine(), "runs": []}
+    results: dict[str, Any] = {"machine": _machine(), "pinned_cpu": cpu, "runs": []}
     with tempfile.TemporaryDirectory() as tmp:
         onnx = random_policy_onnx(Path(tmp) / "policy.onnx")
         scales = B.PolicyScales(0.02, 0.3)
@@ -125,8 +155,9 @@ def tick_benchmark(seconds: float) -> dict[str, Any]:
                     policy_onnx=onnx if with_policy else None,
                     policy_scales=scales if with_policy else None,
                 )
-                run = _tick_times(B.load_bundle(path), seconds, paced=name == "1 kHz")
-                results["runs"].append({"name": name, "policy": with_policy, **run})
+                for backend in backends:
+                    run = _tick_times(B.load_bundle(path), seconds, name == "1 kHz", backend)
+                    results["runs"].append({"name": name, "policy": with_policy, **run})
     return results
 
 
@@ -221,9 +252,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=None)
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--json", metavar="FILE")
+    parser.add_argument(
+        "--backends",
+        default=",".join(TICK_BACKENDS),
+        help=f"tick: the tick backends to time, comma-separated (of {', '.join(TICK_BACKENDS)})",
+    )
+    parser.add_argument("--cpu", type=int, default=None, help="tick: pin the process to this CPU first")
     args = parser.parse_args(argv)
     if args.which == "tick":
-        results = tick_benchmark(args.seconds or 6.0)
+        backends = tuple(b for b in args.backends.split(",") if b)
+        unknown = sorted(set(backends) - set(TICK_BACKENDS))
+        if unknown or not backends:
+            parser.error(f"--backends {args.backends!r}; allowed: {', '.join(TICK_BACKENDS)}")
+        results = tick_benchmark(args.seconds or 6.0, backends, args.cpu)
     else:
         results = sim_to_sim(args.seeds, args.seconds or 12.0)
     text = json.dumps(results, indent=2) + "\n"

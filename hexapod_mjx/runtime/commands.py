@@ -207,6 +207,10 @@ def run_run(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"hexapod run: refusing to run: {e}", file=sys.stderr)
         return 2
+    if args.tick_backend == "xla":
+        from hexapod_mjx.runtime import xla_tick
+
+        xla_tick.prefer_inline_execution()  # before the controller starts JAX
     controller = RuntimeController(bundle, tick_backend=args.tick_backend)
     hardware = _hardware(args, controller.robot, controller.dt)
     ticks = len(hardware.records) if args.hardware == "replay" else int(round(args.seconds / controller.dt))

@@ -1,8 +1,10 @@
 """One control tick of the runtime: bring-up stages, the thesis walking controller, the residual policy.
 
 The walking stage calls `controllers.walking.walking_step` with ``xp = numpy`` in float64: the
-same source as training, never a copy. Everything depends on the tick number and the readings
-only (no clocks, no randomness), so a replayed log repeats the commands bit for bit.
+same source as training, never a copy. With ``tick_backend="xla"`` it calls the same source traced
+with ``xp = jax.numpy`` and compiled ahead of time (`xla_tick`, imported only then: the default
+runtime imports no JAX); the bring-up stages stay NumPy. Everything depends on the tick number and
+the readings only (no clocks, no randomness), so a replayed log repeats the commands bit for bit.
 """
 
 from __future__ import annotations
@@ -13,9 +15,11 @@ import numpy as np
 
 from hexapod_mjx import constants as C
 from hexapod_mjx.controllers import gait, residual, stand, walking
-from hexapod_mjx.runtime.bringup import Stage, residual_fade, stage_at
+from hexapod_mjx.runtime.bringup import Stage, StagePoint, residual_fade, stage_at
 from hexapod_mjx.runtime.bundle import Bundle
 from hexapod_mjx.runtime.policy import MlpPolicy
+
+TICK_BACKENDS = ("numpy", "xla")
 
 
 class Readings(NamedTuple):
@@ -37,10 +41,21 @@ class RuntimeController:
 
     Attributes after each `tick`: ``stage``, ``info`` (the walking tick's `walking.TickInfo`, or
     None before walking), ``action`` (36,) the clipped policy action (zeros without a policy),
-    ``action_clipped`` (the policy asked for more than [-1, 1]).
+    ``action_clipped`` (the policy asked for more than [-1, 1]), ``gait_phase``.
+
+    Args:
+      bundle: the loaded bundle.
+      tick_backend: ``"numpy"`` (default) or ``"xla"``: the walking stage (and the policy) as one
+        function compiled here, at construction, by `xla_tick.XlaWalkingTick` (needs JAX).
     """
 
-    def __init__(self, bundle: Bundle) -> None:
+    def __init__(self, bundle: Bundle, tick_backend: str = "numpy") -> None:
+        if tick_backend not in TICK_BACKENDS:
+            raise ValueError(
+                f"RuntimeController.tick_backend = {tick_backend!r}; allowed: "
+                f"{', '.join(map(repr, TICK_BACKENDS))}"
+            )
+        self.tick_backend = tick_backend
         self.bundle = bundle
         self.ctrl = bundle.controller.controller
         self.robot = self.ctrl.robot
@@ -65,6 +80,31 @@ class RuntimeController:
         self.stage = Stage.ZERO_TORQUE
         self.info: walking.TickInfo | None = None
         self.first_tick = True
+        self.compiled_tick = None
+        self._walk = self._walk_numpy
+        if tick_backend == "xla":
+            from hexapod_mjx.runtime import xla_tick  # JAX: only for this backend
+
+            self.compiled_tick = xla_tick.XlaWalkingTick(
+                xla_tick.TickParameters.of(
+                    self.ctrl,
+                    self.velocity,
+                    self.home_joint,
+                    self.home_motor,
+                    bundle.policy,
+                    bundle.policy_scales,
+                )
+            )
+            self.action = self.compiled_tick.action  # a view, zeros until walking
+            self.state = None  # the walking state lives in the compiled tick (a JAX array)
+            self._walk = self._walk_xla
+
+    @property
+    def gait_phase(self) -> float:
+        """The gait's global phase (after the last walking tick)."""
+        if self.compiled_tick is not None:
+            return self.compiled_tick.gait_phase
+        return float(self.state.gait.phase)
 
     def _hold(self, r: Readings, motor_reference: np.ndarray, feedforward_scale: float) -> np.ndarray:
         velocity = (r.motor_angle - self.previous_motor) / self.dt
@@ -114,16 +154,30 @@ class RuntimeController:
         elif point.stage == Stage.STAND:
             self.current[:] = self._hold(r, self.hold.motor_angle, 1.0)
         else:
-            command_velocity = point.progress * self.velocity
-            ramping = point.progress < 1.0
-            command = (
-                gait.gait_command(self.ctrl.gait, *command_velocity) if ramping else self.nominal_command
-            )
-            correction = self._residual(r, command_velocity, time)
-            meas = walking.Measurements(r.joint_angle, r.motor_angle, r.gyro, r.roll_pitch)
-            self.state, current, self.info = walking.walking_step(
-                self.state, meas, command, self.ctrl, np, correction
-            )
-            self.current[:] = current
+            self._walk(r, point, time)
         self.previous_joint[:], self.previous_motor[:] = r.joint_angle, r.motor_angle
         return self.current
+
+    def _walk_numpy(self, r: Readings, point: StagePoint, time: float) -> None:
+        """The walking stage in NumPy: `walking.walking_step` with the policy's residual."""
+        command_velocity = point.progress * self.velocity
+        ramping = point.progress < 1.0
+        command = gait.gait_command(self.ctrl.gait, *command_velocity) if ramping else self.nominal_command
+        correction = self._residual(r, command_velocity, time)
+        meas = walking.Measurements(r.joint_angle, r.motor_angle, r.gyro, r.roll_pitch)
+        self.state, current, self.info = walking.walking_step(
+            self.state, meas, command, self.ctrl, np, correction
+        )
+        self.current[:] = current
+
+    def _walk_xla(self, r: Readings, point: StagePoint, time: float) -> None:
+        """The walking stage as one call of the compiled tick (its state stays inside it)."""
+        compiled, values = self.compiled_tick, self.compiled_tick.input
+        values["joint_angle"][:], values["motor_angle"][:] = r.joint_angle, r.motor_angle
+        values["gyro"][:], values["roll_pitch"][:] = r.gyro, r.roll_pitch
+        values["previous_joint"][:], values["previous_motor"][:] = self.previous_joint, self.previous_motor
+        values["command_progress"][0] = point.progress
+        values["residual_fade"][0] = residual_fade(time, self.bundle.bringup)
+        self.current[:] = compiled.step()
+        self.action_clipped = compiled.action_clipped
+        self.info = compiled.info

@@ -6,8 +6,9 @@ currents, log the tick. Deadlines are absolute (start + k dt), so a late tick do
 ones after it; a tick that ends past its deadline counts as an overrun. Buffers are allocated
 before the loop and the garbage collector is frozen and disabled inside it.
 
-`configure_realtime` asks for SCHED_FIFO, mlockall and CPU pinning; each that the system refuses
-is reported as a warning (running without them is allowed, and said so).
+`configure_realtime` asks for SCHED_FIFO, mlockall and CPU pinning (of every thread of the
+process, `pin_process`: the compiled tick backend's worker threads run beside the loop); each that
+the system refuses is reported as a warning (running without them is allowed, and said so).
 """
 
 from __future__ import annotations
@@ -34,6 +35,25 @@ from hexapod_mjx.runtime.tick_log import TickLog
 MCL_CURRENT, MCL_FUTURE = 1, 2
 
 
+def pin_process(cpu: int) -> None:
+    """Pins every thread of this process (and the threads they start later) to one CPU.
+
+    ``os.sched_setaffinity(0, ...)`` pins the calling thread only; worker threads that already
+    exist (XLA's, with ``--tick-backend xla``) are pinned through ``/proc/self/task``: on a virtual
+    machine waking a thread on another, idle CPU costs tens to hundreds of microseconds.
+
+    Raises:
+      OSError, ValueError: the system refused (no such CPU, not permitted).
+    """
+    os.sched_setaffinity(0, {cpu})
+    tasks = "/proc/self/task"
+    for tid in os.listdir(tasks) if os.path.isdir(tasks) else ():
+        try:
+            os.sched_setaffinity(int(tid), {cpu})
+        except ProcessLookupError:  # the thread ended meanwhile
+            pass
+
+
 def configure_realtime(priority: int | None, cpu: int | None) -> list[str]:
     """Requests real-time scheduling; returns a warning for each request the system refused.
 
@@ -54,7 +74,7 @@ def configure_realtime(priority: int | None, cpu: int | None) -> list[str]:
         warnings.append(f"mlockall refused ({os.strerror(errno) if errno else 'no libc'}); memory may page")
     if cpu is not None:
         try:
-            os.sched_setaffinity(0, {cpu})
+            pin_process(cpu)
         except (OSError, ValueError) as e:
             warnings.append(f"pinning to CPU {cpu} refused ({e})")
     return warnings
@@ -102,7 +122,7 @@ def _record_controller(rec: np.ndarray, controller: RuntimeController, current: 
     info = controller.info
     if info is not None:
         rec["height"], rec["contact"], rec["stance_weight"] = info.height, info.contact, info.stance_weight
-        rec["gait_phase"] = controller.state.gait.phase
+        rec["gait_phase"] = controller.gait_phase
 
 
 def run_loop(

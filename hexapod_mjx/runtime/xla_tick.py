@@ -1,0 +1,286 @@
+"""The walking tick compiled ahead of time by XLA: the optional ``tick_backend="xla"`` of the runtime.
+
+The NumPy tick pays Python overhead on some 300 small array operations. Here the same source,
+`controllers.walking.walking_step` with ``xp = jax.numpy`` and, with a policy, its observation
+(`controllers.residual.sensed_observation`) and the operation chain `policy.apply_ops`, is traced
+for one robot in float64 with every parameter closed over (static), lowered and compiled once at
+startup (``jax.jit(...).lower(...).compile()``) and then called once per walking tick::
+
+    (carry (N,), inputs (79,))  ->  (carry (N,), outputs (117,))      all float64
+
+The carry, the `walking.WalkingState` and the last policy action flattened into one vector
+(`jax.flatten_util.ravel_pytree`), stays a JAX array from tick to tick. The readings go in as one
+preallocated NumPy vector (`INPUT_LAYOUT`), and the currents, the action and the tick's
+diagnostics come back as one vector (`OUTPUT_LAYOUT`), copied into a preallocated NumPy buffer
+whose named views (`XlaWalkingTick.current`, ``.action``, ``.info``) never change: one
+conversion per tick each way, no pytree built in Python.
+
+64-bit: JAX computes in float32 unless ``jax_enable_x64`` is set. This module does not touch the
+global flag: it enables x64 only around its own tracing, compilation and each call, with the
+thread-local context manager ``jax.enable_x64(True)``, so other JAX users in the same process keep
+their setting. The executable is compiled for float64 and refuses float32 arguments, so a call
+made outside that context fails loudly instead of computing in float32.
+
+Latency (docs/BENCHMARKS.md): XLA's CPU runtime runs the program's kernels ("thunks") on worker
+threads as their inputs become ready, so one call wakes other threads. On this project's 2-core
+virtual machine that hand-off dominates: pin the process to one CPU (``hexapod run --realtime``,
+`loop.pin_process`) and, in a process that owns its JAX use, call `prefer_inline_execution` before
+JAX starts, so the call itself runs on the calling thread.
+
+Only `controller.RuntimeController` imports this module, and only when the backend is selected:
+the default runtime imports no JAX.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.flatten_util import ravel_pytree
+
+from hexapod_mjx import constants as C
+from hexapod_mjx.controllers import gait, residual, walking
+from hexapod_mjx.runtime.policy import PolicyOp, apply_ops
+
+
+def prefer_inline_execution() -> None:
+    """Makes JAX run CPU computations on the calling thread, not on its dispatch thread
+    (``jax_cpu_enable_async_dispatch = False``): one thread hand-off less per tick.
+
+    Process-wide, and only effective before JAX creates its CPU backend (the first JAX computation
+    of the process); later it changes nothing. For processes whose JAX use is the runtime's own
+    (``hexapod run``, the tick benchmark); results do not depend on it."""
+    jax.config.update("jax_cpu_enable_async_dispatch", False)
+
+
+# (name, size) of each slice of the packed input vector, in order.
+INPUT_LAYOUT: tuple[tuple[str, int], ...] = (
+    ("joint_angle", C.NUM_JOINTS),  # this tick's readings (`controller.Readings`)
+    ("motor_angle", C.NUM_JOINTS),
+    ("gyro", 3),
+    ("roll_pitch", 2),
+    ("previous_joint", C.NUM_JOINTS),  # the previous tick's, for the policy's rates
+    ("previous_motor", C.NUM_JOINTS),
+    ("command_progress", 1),  # `bringup.stage_at(...).progress`: the command ramp
+    ("residual_fade", 1),  # `bringup.residual_fade`
+)
+# (name, size) of each slice of the packed output vector, in order.
+OUTPUT_LAYOUT: tuple[tuple[str, int], ...] = (
+    ("current", C.NUM_JOINTS),  # A, before the supervisor's clamp
+    ("action", 2 * C.NUM_JOINTS),  # the clipped policy action (zeros without a policy)
+    ("action_clipped", 1),  # 1.0 when the policy asked for more than [-1, 1]
+    ("gait_phase", 1),  # the gait's global phase after the tick
+    ("q_ref", C.NUM_JOINTS),  # `walking.TickInfo`, flattened
+    ("q", C.NUM_JOINTS),
+    ("stance_weight", C.NUM_LEGS),
+    ("contact", C.NUM_LEGS),
+    ("height", 1),
+    ("wrench", 6),
+    ("ik_reachable", C.NUM_LEGS),
+)
+
+
+def layout_slices(layout: tuple[tuple[str, int], ...]) -> dict[str, slice]:
+    """The slice of each named part of a packed vector."""
+    slices, start = {}, 0
+    for name, size in layout:
+        slices[name] = slice(start, start + size)
+        start += size
+    return slices
+
+
+def layout_size(layout: tuple[tuple[str, int], ...]) -> int:
+    """Length of a packed vector."""
+    return sum(size for _, size in layout)
+
+
+def policy_action(ops: list[PolicyOp], observation: Any, xp: Any = jnp) -> tuple[Any, Any]:
+    """The policy's action clipped to [-1, 1] (NaN where it is not finite, for the supervisor) and
+    whether it asked for more than [-1, 1]; `controller.RuntimeController`'s NumPy rule."""
+    raw = apply_ops(ops, observation, xp)
+    clipped = xp.any(xp.abs(raw) > 1.0)
+    action = xp.where(xp.isfinite(raw), xp.clip(raw, -1.0, 1.0), xp.nan)
+    return action, clipped
+
+
+def pack_outputs(
+    current: Any, action: Any, action_clipped: Any, gait_phase: Any, info: walking.TickInfo
+) -> Any:
+    """The output vector in the order of `OUTPUT_LAYOUT` (float64)."""
+    parts = (current, action, action_clipped, gait_phase, *info)
+    return jnp.concatenate([jnp.ravel(jnp.asarray(p, jnp.float64)) for p in parts])
+
+
+class TickParameters(NamedTuple):
+    """What the compiled tick closes over (static: changing any of it means compiling again)."""
+
+    ctrl: walking.WalkingController  # every controller parameter
+    velocity: tuple[float, ...]  # (3,) the nominal command (vx, vy, yaw rate), scaled by the ramp
+    home_joint: tuple[float, ...]  # (18,) the home pose the policy's observation is relative to
+    home_motor: tuple[float, ...]  # (18,)
+    policy: tuple[PolicyOp, ...] | None  # the policy's operations, or None for the controller alone
+    policy_scales: Any  # `bundle.PolicyScales` (with a policy)
+
+    @classmethod
+    def of(
+        cls,
+        ctrl: walking.WalkingController,
+        velocity: Any,
+        home_joint: Any,
+        home_motor: Any,
+        policy: list[PolicyOp] | None = None,
+        policy_scales: Any = None,
+    ) -> TickParameters:
+        """From arrays and a list of operations (what `controller.RuntimeController` holds)."""
+        as_floats = lambda a: tuple(float(v) for v in np.ravel(a))  # noqa: E731
+        ops = None if policy is None else tuple(policy)
+        return cls(
+            ctrl, as_floats(velocity), as_floats(home_joint), as_floats(home_motor), ops, policy_scales
+        )
+
+    def key(self) -> tuple:
+        """A hashable key of the parameters (the policy's weights by content)."""
+        return (
+            *self[:4],
+            policy_digest(self.policy),
+            None if self.policy_scales is None else tuple(self.policy_scales),
+        )
+
+
+def policy_digest(policy: tuple[PolicyOp, ...] | None) -> str | None:
+    """A content hash of a policy's operations (a key for the executable cache)."""
+    if policy is None:
+        return None
+    digest = hashlib.sha256()
+    for op in policy:
+        digest.update(f"{op.kind}:{op.alpha}:".encode())
+        if op.constant is not None:
+            digest.update(np.ascontiguousarray(op.constant, np.float64).tobytes())
+    return digest.hexdigest()
+
+
+def tick_function(
+    params: TickParameters, unravel: Callable[[Any], tuple[walking.WalkingState, Any]]
+) -> Callable[[Any, Any], tuple[Any, Any]]:
+    """The walking tick as a pure function ``(carry, inputs) -> (carry, outputs)`` for `jax.jit`.
+
+    It computes what `controller.RuntimeController` computes in its walking stage with NumPy: the
+    ramped command, the policy's residual (faded in), `walking.walking_step`."""
+    ctrl, policy, scales = params.ctrl, params.policy, params.policy_scales
+    velocity, home_joint, home_motor = (np.asarray(v) for v in params[1:4])
+    part = layout_slices(INPUT_LAYOUT)
+    dt = ctrl.robot.sim.ctrl_dt
+
+    def tick(carry: Any, inputs: Any) -> tuple[Any, Any]:
+        state, last_action = unravel(carry)
+        value = {name: inputs[s] for name, s in part.items()}
+        command_velocity = value["command_progress"][0] * velocity
+        command = gait.gait_command(ctrl.gait, *command_velocity, xp=jnp)
+        action, clipped = last_action, jnp.asarray(False)
+        correction = None
+        if policy is not None:
+            joint, motor = value["joint_angle"], value["motor_angle"]
+            observation = residual.sensed_observation(
+                gyro=value["gyro"],
+                roll_pitch=value["roll_pitch"],
+                joint=joint - home_joint,
+                motor=motor - home_motor,
+                joint_rate=(joint - value["previous_joint"]) / dt,
+                motor_rate=(motor - value["previous_motor"]) / dt,
+                gait_phase=state.gait.phase,
+                command=command_velocity,
+                last_action=last_action,
+                xp=jnp,
+            )
+            action, clipped = policy_action(list(policy), observation)
+            correction = residual.residual_from_action(
+                value["residual_fade"][0] * action, scales.foot_offset, scales.current
+            )
+        meas = walking.Measurements(
+            value["joint_angle"], value["motor_angle"], value["gyro"], value["roll_pitch"]
+        )
+        state, current, info = walking.walking_step(state, meas, command, ctrl, jnp, correction)
+        new_carry, _ = ravel_pytree((state, action))
+        return new_carry, pack_outputs(current, action, clipped, state.gait.phase, info)
+
+    return tick
+
+
+def initial_carry(ctrl: walking.WalkingController) -> tuple[np.ndarray, Callable[[Any], Any]]:
+    """The carry of a robot standing in the home pose (flat float64) and its `unravel`."""
+    with jax.enable_x64(True):
+        flat, unravel = ravel_pytree((walking.init_walking(ctrl, jnp), jnp.zeros(2 * C.NUM_JOINTS)))
+        return np.asarray(flat), unravel
+
+
+_EXECUTABLES: dict[tuple, Any] = {}  # compiled ticks of this process, by `TickParameters.key`
+
+
+def compile_walking_tick(params: TickParameters) -> Any:
+    """The compiled `tick_function` (a `jax.stages.Compiled`; the carry argument is donated).
+
+    Compiled once per process for each set of parameters: a second controller of the same bundle
+    (or of an equal one) reuses the executable."""
+    key = params.key()
+    if key not in _EXECUTABLES:
+        carry, unravel = initial_carry(params.ctrl)
+        inputs = np.zeros(layout_size(INPUT_LAYOUT))
+        with jax.enable_x64(True):
+            jitted = jax.jit(tick_function(params, unravel), donate_argnums=0)
+            _EXECUTABLES[key] = jitted.lower(carry, inputs).compile()
+    return _EXECUTABLES[key]
+
+
+def info_views(out: dict[str, np.ndarray]) -> walking.TickInfo:
+    """`walking.TickInfo` as views of the output buffer's parts (``ik_reachable`` as 1.0 / 0.0)."""
+    return walking.TickInfo(
+        q_ref=out["q_ref"].reshape(C.NUM_LEGS, 3),
+        q=out["q"].reshape(C.NUM_LEGS, 3),
+        stance_weight=out["stance_weight"],
+        contact=out["contact"],
+        height=out["height"].reshape(()),
+        wrench=out["wrench"],
+        ik_reachable=out["ik_reachable"],
+    )
+
+
+class XlaWalkingTick:
+    """The compiled walking tick of one robot, its state and its buffers.
+
+    Fill `inputs` (through its named views in `input`), call `step`, read `outputs` (or `current`,
+    `action`, `info`...). Compiling takes seconds and happens here, at construction (once per
+    process for the same parameters: `compile_walking_tick`).
+    """
+
+    def __init__(self, params: TickParameters) -> None:
+        self.inputs = np.zeros(layout_size(INPUT_LAYOUT))
+        self.outputs = np.zeros(layout_size(OUTPUT_LAYOUT))
+        self.input = {name: self.inputs[s] for name, s in layout_slices(INPUT_LAYOUT).items()}
+        self.output = {name: self.outputs[s] for name, s in layout_slices(OUTPUT_LAYOUT).items()}
+        self.current, self.action = self.output["current"], self.output["action"]
+        self.info = info_views(self.output)
+        self.compiled = compile_walking_tick(params)
+        self.x64 = jax.enable_x64(True)  # one context manager, entered around every call
+        with self.x64:
+            self.carry = jnp.array(initial_carry(params.ctrl)[0])  # this robot's own (donated) buffer
+
+    @property
+    def action_clipped(self) -> bool:
+        """The last tick's policy asked for more than [-1, 1]."""
+        return bool(self.output["action_clipped"][0])
+
+    @property
+    def gait_phase(self) -> float:
+        """The gait's global phase after the last tick."""
+        return float(self.output["gait_phase"][0])
+
+    def step(self) -> np.ndarray:
+        """One walking tick on `inputs`; returns the currents (18,) (a view of `outputs`)."""
+        with self.x64:
+            self.carry, outputs = self.compiled(self.carry, self.inputs)
+        np.copyto(self.outputs, outputs)
+        return self.current
