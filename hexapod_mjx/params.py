@@ -761,7 +761,10 @@ def from_dict(cls: type, data: dict[str, Any], where: str | None = None) -> Any:
             if not isinstance(value, (list, tuple)):
                 raise ValueError(f"{target} = {value!r}; expected a list of numbers")
             ints = typing.get_args(hint)[:1] == (int,)  # tuple[int, ...]: widths, counts
-            if ints and any(isinstance(v, bool) or not isinstance(v, int) for v in value):
+            if ints and any(
+                isinstance(v, bool) or not isinstance(v, (int, float)) or not float(v).is_integer()
+                for v in value
+            ):
                 raise ValueError(f"{target} = {value!r}; expected a list of integers")
             kwargs[name] = tuple(int(v) if ints else float(v) for v in value)
         elif hint is bool or hint is str:
