@@ -73,9 +73,18 @@ def test_zero_residual_is_the_base_controller_bit_for_bit(zero_action_rollout):
 
 def test_randomization_is_redrawn_at_every_reset_within_its_ranges(env):
     ranges = env.randomization
-    draws = jax.vmap(lambda k: env.reset(k).pipeline_state.variation)(
-        jax.random.split(jax.random.PRNGKey(0), 256)
+    # one jitted batch of resets (eager MJX resets cost minutes): robots 0 and 1 share a key,
+    # robot 2 has another, the rest spread over the ranges
+    keys = jax.random.split(jax.random.PRNGKey(0), 256)
+    keys = (
+        keys.at[0]
+        .set(jax.random.PRNGKey(7))
+        .at[1]
+        .set(jax.random.PRNGKey(7))
+        .at[2]
+        .set(jax.random.PRNGKey(8))
     )
+    draws = jax.jit(jax.vmap(lambda k: env.reset(k).pipeline_state.variation))(keys)
     nominal = env.sim.nominal_variation()
     spring = np.asarray(draws.tendon_stiffness / nominal.tendon_stiffness)
     friction = np.asarray(draws.pair_friction[:, :, 0])
@@ -88,12 +97,9 @@ def test_randomization_is_redrawn_at_every_reset_within_its_ranges(env):
         assert values.min() >= lo - 1e-6 and values.max() <= hi + 1e-6
         assert values.min() < lo + 0.1 * (hi - lo) and values.max() > hi - 0.1 * (hi - lo)  # spread
     assert np.all(friction == friction[:, :1])  # one friction per robot, all feet
-    again = env.reset(jax.random.PRNGKey(7)).pipeline_state.variation
-    other = env.reset(jax.random.PRNGKey(8)).pipeline_state.variation
-    assert np.array_equal(
-        again.tendon_stiffness, env.reset(jax.random.PRNGKey(7)).pipeline_state.variation.tendon_stiffness
-    )
-    assert not np.array_equal(again.tendon_stiffness, other.tendon_stiffness)
+    stiffness = np.asarray(draws.tendon_stiffness)
+    assert np.array_equal(stiffness[0], stiffness[1])  # the same key draws the same robot
+    assert not np.array_equal(stiffness[0], stiffness[2])
     nominal_env = HexapodEnv(dataclasses.replace(STRAIGHT, randomize=False))
     fixed = nominal_env.reset(jax.random.PRNGKey(7)).pipeline_state.variation
     assert np.array_equal(fixed.tendon_stiffness, nominal.tendon_stiffness)
