@@ -44,6 +44,13 @@ class RewardScales(Validated):
         "numerator): 0.01/W prices a constant residual current as the CoT does",
     )
     action_rate: float = param(-0.01, unit="-", source="chosen", why="|a_t - a_(t-1)|^2")
+    action_magnitude: float = param(
+        0.0,
+        unit="-",
+        source="chosen",
+        why="|a_t|^2: on the residual task the price of leaving the base controller (0: off; "
+        "`hexapod train` sets -0.02 so that the residual acts when a push calls for it)",
+    )
     foot_slip: float = param(
         -1.0, unit="s^2/m^2", source="chosen", why="sum over feet on the ground |v_xy|^2"
     )
@@ -235,6 +242,7 @@ def reward_terms(
         "height": (height - standing_height) ** 2,
         "electrical_power": electrical_power,
         "action_rate": jnp.sum((action - last_action) ** 2),
+        "action_magnitude": jnp.sum(action**2),
         "foot_slip": jnp.sum(foot_contact * jnp.sum(foot_velocity**2, axis=-1)),
         "joint_limits": jnp.sum(jax.nn.relu(lo - joint_angle) + jax.nn.relu(joint_angle - hi)),
         "spring_limits": jnp.sum(jax.nn.relu(jnp.abs(spring_deflection) - task.spring_deflection_limit)),

@@ -18,6 +18,7 @@ from hexapod_mjx.envs.hexapod_env import HexapodEnv
 from hexapod_mjx.eval.walk import closed_loop_scan
 from hexapod_mjx.params import HexapodParams
 from hexapod_mjx.sim import HexapodSim
+from hexapod_mjx.training.residual_config import TrainConfig
 
 STRAIGHT = task.TaskParams(
     vx_range=(0.1, 0.1), vy_range=(0.0, 0.0), yaw_rate_range=(0.0, 0.0), command_seconds=100.0
@@ -224,7 +225,7 @@ def test_reward_terms_by_hand():
         height=jnp.asarray(0.285),
         standing_height=0.295,
         electrical_power=jnp.asarray(24.0),
-        action=jnp.ones(36),
+        action=jnp.full(36, 0.5),
         last_action=jnp.zeros(36),
         foot_velocity=jnp.zeros((6, 2)).at[1].set([0.3, 0.4]),
         foot_contact=jnp.asarray([1.0, 1.0, 0.0, 0.0, 0.0, 0.0]),
@@ -239,7 +240,8 @@ def test_reward_terms_by_hand():
     assert float(terms["orientation"]) == pytest.approx(0.0025)
     assert float(terms["height"]) == pytest.approx(1e-4)
     assert float(terms["electrical_power"]) == pytest.approx(24.0)
-    assert float(terms["action_rate"]) == pytest.approx(36.0)
+    assert float(terms["action_rate"]) == pytest.approx(9.0)  # 36 x 0.5^2
+    assert float(terms["action_magnitude"]) == pytest.approx(9.0)
     assert float(terms["foot_slip"]) == pytest.approx(0.25)  # 0.5 m/s on a foot in contact
     assert float(terms["joint_limits"]) == pytest.approx(10.0 - 0.9)
     assert float(terms["spring_limits"]) == pytest.approx(0.05)
@@ -248,6 +250,10 @@ def test_reward_terms_by_hand():
     total, scaled = task.scaled_reward(terms, t.rewards)
     assert float(total) == pytest.approx(sum(float(v) for v in scaled.values()))
     assert float(scaled["electrical_power"]) == pytest.approx(-0.24)  # -0.01 per W
+    assert float(scaled["action_magnitude"]) == 0.0  # off in the env's defaults
+    trained = task.scaled_reward(terms, TrainConfig().rewards)[1]
+    assert float(trained["action_magnitude"]) == pytest.approx(-0.18)  # -0.02 x 9
+    assert float(trained["electrical_power"]) == pytest.approx(-0.72)  # -0.03 per W
 
 
 def test_steps_terrain_is_blocks_of_random_height():

@@ -195,6 +195,16 @@ def test_config_errors_name_the_field(changes, field):
         TrainConfig(**changes)
 
 
+def test_config_round_trips_and_its_reward_scales_reach_the_task():
+    from hexapod_mjx.params import from_dict, to_dict
+
+    cfg = dataclasses.replace(CFG, rewards=dataclasses.replace(CFG.rewards, action_magnitude=-0.5))
+    assert from_dict(TrainConfig, json.loads(json.dumps(to_dict(cfg)))) == cfg
+    assert residual_train.task_params(cfg).rewards.action_magnitude == -0.5
+    with pytest.raises(ValueError, match="TrainConfig.rewards: unknown field"):
+        from_dict(TrainConfig, {"rewards": {"power": -1.0}})
+
+
 def test_push_scale_is_checked(env):
     with pytest.raises(ValueError, match=r"push_scale = 1.5; allowed range: \[0, 1\]"):
         env.push_scale = 1.5

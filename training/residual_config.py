@@ -10,9 +10,11 @@ starts at zero so the first policy is the base controller.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+from hexapod_mjx.envs.task import RewardScales
 from hexapod_mjx.params import Validated, param
 
 
@@ -87,6 +89,13 @@ class TrainConfig(Validated):
     demote_fall_rate: float = param(
         2.0, unit="1/robot-min", lo=0.0, source="chosen", why="lower them after one with more falls"
     )
+    # The env's reward scales except three, so that a constant residual costs what it does on
+    # the flat: electrical power at 0.03/W (0.36 per step at the base's 12 W), the residual's
+    # |a|^2 at 0.02, and an alive bonus of 0.5 that keeps the per-step reward of a pushed robot's
+    # recovery worth more than falling (measured: 0.17 per step for the base at 0.05/W, alive 0.2).
+    rewards: RewardScales = dataclasses.field(
+        default_factory=lambda: RewardScales(electrical_power=-0.03, action_magnitude=-0.02, alive=0.5)
+    )
     actor_hidden: tuple[int, ...] = param(
         (128, 128), unit="-", lo=1, hi=4096, source="chosen", why="actor MLP widths (small: 1 kHz runtime)"
     )
@@ -106,7 +115,14 @@ class TrainConfig(Validated):
     gamma: float = param(0.99, unit="-", lo=0.0, hi=1.0, source="rsl_rl", why="discount per 4 ms step")
     lam: float = param(0.95, unit="-", lo=0.0, hi=1.0, source="rsl_rl", why="GAE lambda")
     clip_param: float = param(0.2, unit="-", lo=0.0, lo_open=True, source="rsl_rl", why="PPO ratio clip")
-    desired_kl: float = param(0.01, unit="-", lo=0.0, lo_open=True, source="rsl_rl", why="adaptive lr target")
+    desired_kl: float = param(
+        0.02,
+        unit="-",
+        lo=0.0,
+        lo_open=True,
+        source="measured",
+        why="adaptive lr target (rsl-rl's 0.01 held the lr at its 1e-5 floor with 36 action dimensions)",
+    )
     num_learning_epochs: int = param(5, unit="-", lo=1, hi=100, source="rsl_rl", why="epochs per iteration")
     num_mini_batches: int = param(4, unit="-", lo=1, hi=1024, source="rsl_rl", why="minibatches per epoch")
     save_interval: int = param(25, unit="-", lo=1, source="chosen", why="iterations between checkpoints")

@@ -48,10 +48,13 @@ HISTORY = "history.json"
 
 
 def task_params(cfg: TrainConfig) -> TaskParams:
-    """The residual task of a run: the env defaults with the run's pushes, time limit and
-    residual current scale."""
+    """The residual task of a run: the env defaults with the run's pushes, time limit, residual
+    current scale and reward scales."""
     return TaskParams(
-        push_force=cfg.push_force, episode_seconds=cfg.episode_seconds, current_scale=cfg.current_scale
+        push_force=cfg.push_force,
+        episode_seconds=cfg.episode_seconds,
+        current_scale=cfg.current_scale,
+        rewards=cfg.rewards,
     )
 
 
