@@ -124,12 +124,12 @@ def test_joint_limit_and_tilt_trip_with_the_joint_and_axis_named():
     events = []
     sup, robot = _supervisor(events)
     joint, motor = _home(robot)
-    sup.check_sensors(0, 0.0, True, False, joint, motor, np.zeros(3), np.zeros(2))
+    sup.check_sensors(0, 0.0, True, False, np.concatenate([joint, motor, np.zeros(5)]))
     assert not sup.tripped
     joint = joint.copy()
     joint[7] = robot.joint_upper[1] + 0.01
     motor = kinematics.dynamic_angles(joint.reshape(6, 3)).reshape(-1)  # springs relaxed
-    sup.check_sensors(1, 0.004, True, False, joint, motor, np.zeros(3), np.array([0.0, -0.6]))
+    sup.check_sensors(1, 0.004, True, False, np.concatenate([joint, motor, np.zeros(3), [0.0, -0.6]]))
     assert sup.faults == Fault.JOINT_LIMIT | Fault.TILT
     assert "leg3_theta2" in events[0].cause and "outside its safety range" in events[0].cause
     assert events[1].cause.startswith("pitch 0.600 rad")
@@ -184,3 +184,51 @@ def test_sigint_is_an_e_stop_with_a_summary(tmp_path):
     _, rec = read_log(tmp_path / "run.log")
     trip = summary["safety_events"][0]["tick"]
     assert (rec["stage"][trip:] == Stage.SAFE).all() and not rec["command"][trip:].any()
+
+
+def test_one_pass_sensor_check_trips_exactly_when_the_checks_one_by_one_do():
+    """`check_sensors` (one matrix product over the packed readings, then the per-check path
+    only outside the bounds) latches the same faults as the per-check path alone, on readings
+    drawn around every bound: joint stops, spring deflection at the cable-break limit, tilt,
+    non-finite values."""
+    rng = np.random.default_rng(0)
+    _, robot = _supervisor([])
+    joint_home, _ = _home(robot)
+    lower = np.tile(robot.joint_lower, 6) + SafetyLimits().joint_margin
+    upper = np.tile(robot.joint_upper, 6) - SafetyLimits().joint_margin
+    cable, tilt = SafetyLimits().cable_break_deflection, SafetyLimits().tilt
+    seen = Fault.NONE
+    for trial in range(3000):
+        joint = joint_home + rng.normal(0.0, 0.05, 18)
+        k = rng.integers(18)
+        joint[k] = rng.choice([lower[k], upper[k]]) + rng.choice([-1, 1]) * 10.0 ** rng.uniform(-12, -2)
+        deflection = rng.uniform(-0.9, 0.9, 18) * cable
+        deflection[rng.integers(18)] = rng.choice([-1, 1]) * (cable + rng.normal(0.0, 1e-3))
+        motor = kinematics.dynamic_angles(joint.reshape(6, 3)).reshape(-1) - deflection
+        roll_pitch = rng.uniform(-0.9, 0.9, 2) * tilt
+        roll_pitch[rng.integers(2)] = (
+            rng.choice([-1, 1]) * tilt * (1.0 + 10.0 ** rng.uniform(-15, -3) * rng.normal())
+        )
+        packed = np.concatenate([joint, motor, rng.normal(0.0, 1.0, 3), roll_pitch])
+        if trial % 10 == 0:
+            packed[rng.integers(packed.size)] = rng.choice([np.nan, np.inf, -np.inf])
+        one_pass, each = _supervisor([])[0], _supervisor([])[0]
+        one_pass.check_sensors(trial, 0.0, True, False, packed)
+        each._check_each(trial, 0.0, packed[:18], packed[18:36], packed[36:39], packed[39:])
+        assert one_pass.faults == each.faults, (trial, one_pass.faults, each.faults)
+        seen |= each.faults
+    assert seen == Fault.NONFINITE_SENSOR | Fault.JOINT_LIMIT | Fault.CABLE_BREAK | Fault.TILT
+
+
+def test_one_pass_sensor_check_accepts_readings_inside_the_bounds_without_the_slow_path():
+    rng = np.random.default_rng(1)
+    sup, robot = _supervisor([])
+    sup._check_each = lambda *args: pytest.fail("readings inside every bound took the per-check path")
+    joint, _ = _home(robot)
+    cable, tilt = SafetyLimits().cable_break_deflection, SafetyLimits().tilt
+    for tick in range(200):
+        deflection = rng.uniform(-0.99, 0.99, 18) * cable
+        motor = kinematics.dynamic_angles(joint.reshape(6, 3)).reshape(-1) - deflection
+        gyro, roll_pitch = rng.normal(0.0, 100.0, 3), rng.uniform(-0.99, 0.99, 2) * tilt
+        sup.check_sensors(tick, 0.0, True, False, np.concatenate([joint, motor, gyro, roll_pitch]))
+    assert not sup.tripped

@@ -13,26 +13,19 @@ the commands bit for bit.
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import numpy as np
 
 from hexapod_mjx import constants as C
 from hexapod_mjx.controllers import gait, residual, stand, walking
 from hexapod_mjx.runtime.bringup import Stage, StagePoint, residual_fade, stage_at
 from hexapod_mjx.runtime.bundle import Bundle
+from hexapod_mjx.runtime.hardware import READINGS_SIZE, Readings, readings_views
 from hexapod_mjx.runtime.policy import MlpPolicy
 
 TICK_BACKENDS = ("numpy", "xla", "native")
 
 
-class Readings(NamedTuple):
-    """Sensor values in SI units, one robot (arrays preallocated by the loop)."""
-
-    joint_angle: np.ndarray  # (18,) kinematic
-    motor_angle: np.ndarray  # (18,) dynamic, joint side
-    gyro: np.ndarray  # (3,)
-    roll_pitch: np.ndarray  # (2,)
+__all__ = ["TICK_BACKENDS", "Readings", "RuntimeController", "smoothstep"]
 
 
 def smoothstep(x: float) -> float:
@@ -42,6 +35,10 @@ def smoothstep(x: float) -> float:
 
 class RuntimeController:
     """The controller of a bundle, ticked by the loop.
+
+    ``readings`` (views of ``packed_readings``, `hardware.READINGS_LAYOUT`) is where the loop
+    writes each tick's sensor values: with a compiled backend they are the first inputs of the
+    compiled tick, so nothing is copied for it. `tick` takes these or any other `Readings`.
 
     Attributes after each `tick`: ``stage``, ``info`` (the walking tick's `walking.TickInfo`, or
     None before walking), ``action`` (36,) the clipped policy action (zeros without a policy),
@@ -110,10 +107,18 @@ class RuntimeController:
                     "(the generated C tick); re-export it with `hexapod export`"
                 )
             self.compiled_tick = native_tick.NativeWalkingTick(bundle.tick_c)
+        self.packed_readings = np.zeros(READINGS_SIZE)
+        self.readings = readings_views(self.packed_readings)
         if self.compiled_tick is not None:
-            self.action = self.compiled_tick.action  # a view, zeros until walking
+            compiled = self.compiled_tick
+            self.action = compiled.action  # a view, zeros until walking
             self.state = None  # the walking state lives in the compiled tick (its carry)
             self._walk = self._walk_compiled
+            self.packed_readings, self.readings = compiled.packed_readings, compiled.readings
+            # the previous tick's angles are compiled inputs too: `tick` keeps them there
+            self.previous_joint = compiled.input["previous_joint"]
+            self.previous_motor = compiled.input["previous_motor"]
+            self.previous_joint[:], self.previous_motor[:] = self.home_joint, self.home_motor
 
     @property
     def gait_phase(self) -> float:
@@ -190,9 +195,9 @@ class RuntimeController:
         """The walking stage as one call of the compiled (xla or native) tick (its state stays
         inside it)."""
         compiled, values = self.compiled_tick, self.compiled_tick.input
-        values["joint_angle"][:], values["motor_angle"][:] = r.joint_angle, r.motor_angle
-        values["gyro"][:], values["roll_pitch"][:] = r.gyro, r.roll_pitch
-        values["previous_joint"][:], values["previous_motor"][:] = self.previous_joint, self.previous_motor
+        if r is not compiled.readings:  # readings from elsewhere than ``self.readings``
+            for mine, given in zip(compiled.readings, r, strict=True):
+                mine[:] = given
         values["command_progress"][0] = point.progress
         values["residual_fade"][0] = residual_fade(time, self.bundle.bringup)
         self.current[:] = compiled.step()

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -27,6 +27,41 @@ from hexapod_mjx import sensors
 from hexapod_mjx.params import HexapodParams
 
 SENSOR_ARRAYS = ("joint_counts", "motor_counts", "gyro", "accelerometer", "roll_pitch", "base_truth")
+
+# (name, size) of each part of the packed readings vector (`Readings`), in order: the first part
+# of the compiled ticks' input vector (`native_tick.INPUT_LAYOUT`) and what `safety.Supervisor`
+# checks in one pass.
+READINGS_LAYOUT: tuple[tuple[str, int], ...] = (
+    ("joint_angle", C.NUM_JOINTS),
+    ("motor_angle", C.NUM_JOINTS),
+    ("gyro", 3),
+    ("roll_pitch", 2),
+)
+READINGS_SIZE = sum(size for _, size in READINGS_LAYOUT)
+
+
+class Readings(NamedTuple):
+    """Sensor values in SI units, one robot: views of one packed (`READINGS_SIZE`,) vector in
+    the loop (`readings_views`)."""
+
+    joint_angle: np.ndarray  # (18,) kinematic [theta1, theta2, theta3]
+    motor_angle: np.ndarray  # (18,) dynamic [theta1, theta2, vartheta3], joint side
+    gyro: np.ndarray  # (3,) rad/s
+    roll_pitch: np.ndarray  # (2,) rad
+
+
+def readings_views(packed: np.ndarray) -> Readings:
+    """`Readings` whose arrays are views of `packed` (`READINGS_LAYOUT`, float64, contiguous)."""
+    if packed.shape != (READINGS_SIZE,) or packed.dtype != np.float64 or not packed.flags.c_contiguous:
+        raise ValueError(
+            f"packed readings: shape {packed.shape}, dtype {packed.dtype}; allowed: a contiguous "
+            f"float64 vector of {READINGS_SIZE}"
+        )
+    parts, start = [], 0
+    for _, size in READINGS_LAYOUT:
+        parts.append(packed[start : start + size])
+        start += size
+    return Readings(*parts)
 
 
 @dataclass

@@ -26,7 +26,7 @@ import numpy as np
 
 from hexapod_mjx import sensors
 from hexapod_mjx.runtime.bringup import Stage
-from hexapod_mjx.runtime.controller import Readings, RuntimeController
+from hexapod_mjx.runtime.controller import RuntimeController
 from hexapod_mjx.runtime.hardware import Hardware, HardwareError, SensorBuffer, joint_angles, motor_angles
 from hexapod_mjx.runtime.replay_backend import EndOfLogError
 from hexapod_mjx.runtime.safety import Fault, SafetyEvent, Supervisor
@@ -173,8 +173,8 @@ def run_loop(
             report(event)
 
     supervisor = Supervisor(bundle.safety, robot, dt, on_event)
-    buffer = SensorBuffer()
-    readings = Readings(np.zeros(18), np.zeros(18), buffer.gyro, buffer.roll_pitch)
+    readings = controller.readings  # packed (`hardware.READINGS_LAYOUT`): the compiled tick's inputs
+    buffer = SensorBuffer(gyro=readings.gyro, roll_pitch=readings.roll_pitch)  # read in place
     command = np.zeros(18)
     zero = np.zeros(18)
     period = int(round(dt * 1e9))
@@ -213,10 +213,7 @@ def run_loop(
                 now_s,
                 fresh,
                 buffer.estop,
-                readings.joint_angle,
-                readings.motor_angle,
-                readings.gyro,
-                readings.roll_pitch,
+                controller.packed_readings,
             )
             current = zero if supervisor.tripped else controller.tick(tick, readings)
             clamped = supervisor.limit_command(tick, now_s, current, command)

@@ -32,6 +32,7 @@ import numpy as np
 
 from hexapod_mjx import constants as C
 from hexapod_mjx.controllers import walking
+from hexapod_mjx.runtime.hardware import READINGS_LAYOUT, READINGS_SIZE, readings_views
 
 FLAGS = ("-std=c99", "-O2", "-fno-fast-math", "-ffp-contract=off", "-shared", "-fPIC")
 SYMBOL = "hexapod_tick"
@@ -39,10 +40,7 @@ PARAMETERS_PATTERN = re.compile(r'hexapod_parameters_sha256\[\] = "([0-9a-f]*)";
 
 # (name, size) of each slice of the packed input vector, in order.
 INPUT_LAYOUT: tuple[tuple[str, int], ...] = (
-    ("joint_angle", C.NUM_JOINTS),  # this tick's readings (`controller.Readings`)
-    ("motor_angle", C.NUM_JOINTS),
-    ("gyro", 3),
-    ("roll_pitch", 2),
+    *READINGS_LAYOUT,  # this tick's readings (`hardware.Readings`: joint, motor, gyro, roll/pitch)
     ("previous_joint", C.NUM_JOINTS),  # the previous tick's, for the policy's rates
     ("previous_motor", C.NUM_JOINTS),
     ("command_progress", 1),  # `bringup.stage_at(...).progress`: the command ramp
@@ -167,11 +165,15 @@ def load_library(source: str) -> ctypes.CDLL:
 class TickBuffers:
     """The packed buffers of one robot's compiled walking tick and their named views, shared by
     the ``native`` and ``xla`` backends: `inputs` (`INPUT_LAYOUT`, filled through `input`) and
-    `outputs` (`OUTPUT_LAYOUT`, read through `output`, `current`, `action`, `info`)."""
+    `outputs` (`OUTPUT_LAYOUT`, read through `output`, `current`, `action`, `info`). The inputs
+    begin with the packed readings (`hardware.READINGS_LAYOUT`): ``readings`` are views of them,
+    so a loop that converts its sensor frame into ``readings`` copies nothing more."""
 
     def __init__(self) -> None:
         self.inputs = np.zeros(layout_size(INPUT_LAYOUT))
         self.outputs = np.zeros(layout_size(OUTPUT_LAYOUT))
+        self.packed_readings = self.inputs[:READINGS_SIZE]
+        self.readings = readings_views(self.packed_readings)
         self.input = {name: self.inputs[s] for name, s in layout_slices(INPUT_LAYOUT).items()}
         self.output = {name: self.outputs[s] for name, s in layout_slices(OUTPUT_LAYOUT).items()}
         self.current, self.action = self.output["current"], self.output["action"]

@@ -23,6 +23,11 @@ import numpy as np
 from hexapod_mjx import constants as C
 from hexapod_mjx import kinematics
 from hexapod_mjx.params import HexapodParams, Validated, param
+from hexapod_mjx.runtime.hardware import READINGS_SIZE, readings_views
+
+# The one-pass check (`Supervisor.check_sensors`) passes a reading only this far inside every
+# bound, so that its rounding never passes what the exact per-check path would trip on.
+_GUARD = 1e-9
 
 
 class Fault(enum.IntFlag):
@@ -93,8 +98,21 @@ class SafetyEvent(NamedTuple):
     cause: str
 
 
+def deflection_matrix() -> np.ndarray:
+    """(18, 18) D with D @ joint_angle = the dynamic angles (eq. 4.3) of kinematic joint angles:
+    `kinematics.dynamic_angles` applied to the unit vectors (it is linear), so that the spring
+    deflection q_sea - phi (eq. 4.14) is ``D @ joint - motor``."""
+    unit = np.eye(C.NUM_JOINTS).reshape(C.NUM_JOINTS, C.NUM_LEGS, 3)
+    return kinematics.dynamic_angles(unit).reshape(C.NUM_JOINTS, C.NUM_JOINTS).T
+
+
 class Supervisor:
     """Per-tick safety checks with latched faults (preallocated; no allocation in `check`).
+
+    Every tick first checks all sensor bounds at once (`check_sensors`): one matrix product maps
+    the packed readings to the joint angles, spring deflections, gyro and roll/pitch, each
+    compared with its bound; only a tick outside them (or non-finite) takes the per-check path
+    that finds and names the fault.
 
     Args:
       limits: the thresholds.
@@ -114,6 +132,26 @@ class Supervisor:
         self.stale_ticks = 0
         self.clamping = False
         self.deflection = np.zeros(C.NUM_JOINTS)
+        n = C.NUM_JOINTS
+        bounds = np.zeros((READINGS_SIZE, READINGS_SIZE))  # rows: joints, deflections, gyro, roll/pitch
+        bounds[:n, :n] = np.eye(n)
+        bounds[n : 2 * n, :n], bounds[n : 2 * n, n : 2 * n] = deflection_matrix(), -np.eye(n)
+        bounds[2 * n :, 2 * n :] = np.eye(READINGS_SIZE - 2 * n)
+        self._bounds = bounds
+        self._center = np.concatenate([0.5 * (self.lower + self.upper), np.zeros(READINGS_SIZE - n)])
+        self._half_width = (
+            np.concatenate(
+                [
+                    0.5 * (self.upper - self.lower),
+                    np.full(n, limits.cable_break_deflection),
+                    np.full(3, np.finfo(float).max),  # the gyro: finite only
+                    np.full(2, limits.tilt),
+                ]
+            )
+            - _GUARD
+        )
+        self._margin = np.zeros(READINGS_SIZE)
+        self._magnitude = np.zeros(n)
 
     @property
     def tripped(self) -> bool:
@@ -152,12 +190,10 @@ class Supervisor:
         time: float,
         fresh: bool,
         estop: bool,
-        joint_angle: Any,
-        motor_angle: Any,
-        gyro: Any,
-        roll_pitch: Any,
+        readings: np.ndarray,
     ) -> None:
-        """The checks on one tick's readings; latches faults (see `Fault`)."""
+        """The checks on one tick's readings, packed (`hardware.READINGS_LAYOUT`); latches faults
+        (see `Fault`)."""
         if estop:
             self.trip(tick, time, Fault.ESTOP, "E-stop pressed (hardware input)")
         self.stale_ticks = 0 if fresh else self.stale_ticks + 1
@@ -169,6 +205,19 @@ class Supervisor:
                 f"watchdog: no fresh sensor frame for {self.stale_ticks} ticks "
                 f"(allowed {self.stale_ticks_allowed}, {self.limits.stale_timeout} s)",
             )
+        margin = self._margin
+        np.matmul(self._bounds, readings, out=margin)
+        np.subtract(margin, self._center, out=margin)
+        np.abs(margin, out=margin)
+        np.subtract(margin, self._half_width, out=margin)
+        if margin.max() <= 0.0:  # False for NaN
+            return
+        self._check_each(tick, time, *readings_views(readings))
+
+    def _check_each(
+        self, tick: int, time: float, joint_angle: Any, motor_angle: Any, gyro: Any, roll_pitch: Any
+    ) -> None:
+        """The sensor checks one by one: finds and reports the fault (`check_sensors`)."""
         for name, values in (
             ("joint encoder", joint_angle),
             ("motor encoder", motor_angle),
@@ -209,6 +258,11 @@ class Supervisor:
     def limit_command(self, tick: int, time: float, current: Any, out: Any) -> bool:
         """Writes the command to send into `out`: zero once tripped, else `current` clamped to the
         amplifier limit. A non-finite command trips the supervisor. Returns True when it clamped."""
+        np.abs(current, out=self._magnitude)
+        if self._magnitude.max() <= self.current_limit and not self.tripped:  # False for NaN
+            out[:] = current
+            self.clamping = False
+            return False
         if not np.all(np.isfinite(current)):
             bad = int(np.flatnonzero(~np.isfinite(current))[0])
             self.trip(
