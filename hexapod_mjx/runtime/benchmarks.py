@@ -1,7 +1,7 @@
 """Benchmarks of the runtime (they print JSON; not tests): tick compute time and sim-to-sim walking.
 
     python -m hexapod_mjx.runtime.benchmarks tick [--seconds S] [--backends numpy,xla,native] [--cpu N]
-        [--json FILE]
+        [--hardware mujoco,udp] [--json FILE]
     python -m hexapod_mjx.runtime.benchmarks sim2sim [--seeds 10] [--seconds 10] [--json FILE]
 
 ``tick``: the update of one tick (`loop.LoopResult.compute_ns`: counts to angles, supervisor,
@@ -12,8 +12,11 @@ the rsl-rl layout, random weights: `random_policy_onnx`), and the same at 1 kHz
 (``--backends numpy,xla,native``), side by side in one process, with its startup time (the xla
 and native backends compile then; native's compiled library is cached, so only its first start
 runs the C compiler); ``--cpu N`` pins the process, every thread, to CPU N first (as
-``hexapod run --realtime`` does). With the xla backend the process runs JAX's CPU computations on
-the calling thread (`xla_tick.prefer_inline_execution`, as ``hexapod run`` does).
+``hexapod run --realtime`` does). ``--hardware udp`` runs the same against ``hexapod hw-sim`` in
+another process, pinned to another CPU: the robot across a process boundary, as in deployment,
+where the physics no longer runs on the control core between ticks. With the xla backend the
+process runs JAX's CPU computations on the calling thread (`xla_tick.prefer_inline_execution`,
+as ``hexapod run`` does).
 
 ``sim2sim``: the bundle walks on the `mujoco` backend in-process and over `udp` against
 ``hexapod hw-sim`` in another process, one run per seed, against `eval.walk.walk_rollout` in MJX
@@ -44,6 +47,7 @@ from hexapod_mjx.runtime.bringup import Stage
 from hexapod_mjx.runtime.controller import TICK_BACKENDS, RuntimeController
 from hexapod_mjx.runtime.loop import percentile_us, pin_process, run_loop, summary
 from hexapod_mjx.runtime.mujoco_backend import MujocoHardware
+from hexapod_mjx.runtime.udp_backend import UdpHardware
 
 
 def _installed_version(package: str) -> str | None:
@@ -103,18 +107,53 @@ def random_policy_onnx(path: Path, hidden: tuple[int, ...] = (256, 128), seed: i
     return path
 
 
-def _tick_times(bundle: B.Bundle, seconds: float, paced: bool, tick_backend: str) -> dict[str, Any]:
+def _hw_sim(bundle_path: Path, cpu: int | None) -> tuple[subprocess.Popen, int]:
+    """``hexapod hw-sim`` for a bundle's robot in another process (pinned to `cpu` if given) and
+    its port."""
+
+    def pin() -> None:  # in the child, before it starts
+        if cpu is not None:
+            os.sched_setaffinity(0, {cpu})
+
+    server = subprocess.Popen(
+        [sys.executable, "-m", "hexapod_mjx.cli", "hw-sim", "--bundle", str(bundle_path), "--port", "0"],
+        stdout=subprocess.PIPE,
+        text=True,
+        preexec_fn=pin,
+    )
+    line = server.stdout.readline()
+    if "listening on" not in line:
+        server.kill()
+        raise RuntimeError(f"hexapod hw-sim did not start: {line!r}")
+    return server, int(line.rsplit(":", 1)[1])
+
+
+def _tick_times(
+    bundle: B.Bundle, seconds: float, paced: bool, tick_backend: str, hardware_name: str, sim_cpu: int | None
+) -> dict[str, Any]:
     started = time.perf_counter()
     controller = RuntimeController(bundle, tick_backend=tick_backend)
     startup = time.perf_counter() - started
-    hardware = MujocoHardware(controller.robot, seed=0)
-    hardware.open()
-    result = run_loop(hardware, controller, int(round(seconds / controller.dt)), paced=paced)
+    server = None
+    if hardware_name == "udp":
+        server, port = _hw_sim(bundle.path, sim_cpu)
+        hardware = UdpHardware("127.0.0.1", port, receive_timeout=0.5)
+    else:
+        hardware = MujocoHardware(controller.robot, seed=0)
+    try:
+        hardware.open()
+        result = run_loop(hardware, controller, int(round(seconds / controller.dt)), paced=paced)
+    finally:
+        hardware.close()
+        if server is not None:
+            server.kill()
+            server.wait()
     walk = result.stages[: result.ticks] == Stage.WALK
     compute = result.compute_ns[: result.ticks][walk]
     out = summary(result, controller, paced)
     return {
         "tick_backend": tick_backend,
+        "hardware": hardware_name,
         "control_hz": round(1.0 / controller.dt),
         "paced": paced,
         "startup_s": round(startup, 2),
@@ -128,13 +167,21 @@ def _tick_times(bundle: B.Bundle, seconds: float, paced: bool, tick_backend: str
 
 
 def tick_benchmark(
-    seconds: float, backends: tuple[str, ...] = TICK_BACKENDS, cpu: int | None = None
+    seconds: float,
+    backends: tuple[str, ...] = TICK_BACKENDS,
+    cpu: int | None = None,
+    hardware: tuple[str, ...] = ("mujoco",),
 ) -> dict[str, Any]:
     """Tick compute p50/p99/max with and without the policy, at the bundle's rate and at 1 kHz, for
-    each tick backend (run one after the other on the same bundle), pinned to `cpu` if given."""
+    each tick backend (run one after the other on the same bundle) and each hardware backend
+    (``mujoco`` in-process, or ``udp`` against ``hexapod hw-sim`` in another process, pinned to
+    another CPU than `cpu` when there is one), the loop pinned to `cpu` if given."""
     from hexapod_mjx.runtime.commands import default_controller_file
 
+    sim_cpu = None
     if cpu is not None:
+        others = sorted(os.sched_getaffinity(0) - {cpu})
+        sim_cpu = others[0] if others else None
         pin_process(cpu)
     if "xla" in backends:
         from hexapod_mjx.runtime import xla_tick
@@ -157,9 +204,10 @@ def tick_benchmark(
                     policy_scales=scales if with_policy else None,
                     native_tick="native" in backends,
                 )
-                for backend in backends:
-                    run = _tick_times(B.load_bundle(path), seconds, name == "1 kHz", backend)
-                    results["runs"].append({"name": name, "policy": with_policy, **run})
+                for hw in hardware:
+                    for backend in backends:
+                        run = _tick_times(B.load_bundle(path), seconds, name == "1 kHz", backend, hw, sim_cpu)
+                        results["runs"].append({"name": name, "policy": with_policy, **run})
     return results
 
 
@@ -260,13 +308,22 @@ def main(argv: list[str] | None = None) -> int:
         help=f"tick: the tick backends to time, comma-separated (of {', '.join(TICK_BACKENDS)})",
     )
     parser.add_argument("--cpu", type=int, default=None, help="tick: pin the process to this CPU first")
+    parser.add_argument(
+        "--hardware",
+        default="mujoco",
+        help="tick: hardware backends, comma-separated (mujoco: in-process; udp: hexapod hw-sim in "
+        "another process, on another CPU than --cpu)",
+    )
     args = parser.parse_args(argv)
     if args.which == "tick":
         backends = tuple(b for b in args.backends.split(",") if b)
         unknown = sorted(set(backends) - set(TICK_BACKENDS))
         if unknown or not backends:
             parser.error(f"--backends {args.backends!r}; allowed: {', '.join(TICK_BACKENDS)}")
-        results = tick_benchmark(args.seconds or 6.0, backends, args.cpu)
+        hardware = tuple(h for h in args.hardware.split(",") if h)
+        if not hardware or set(hardware) - {"mujoco", "udp"}:
+            parser.error(f"--hardware {args.hardware!r}; allowed: mujoco, udp")
+        results = tick_benchmark(args.seconds or 6.0, backends, args.cpu, hardware)
     else:
         results = sim_to_sim(args.seeds, args.seconds or 12.0)
     text = json.dumps(results, indent=2) + "\n"

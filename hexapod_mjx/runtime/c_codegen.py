@@ -11,7 +11,8 @@ Translation (`jaxpr_c_source` for any jaxpr; the tick is one instance):
 
 - every jaxpr variable becomes a fixed-size local array (``double``, ``int32_t``, ``int64_t`` or
   ``bool``, row-major); reshapes, squeezes, contiguous slices and same-type conversions alias
-  their operand instead of copying it;
+  their operand instead of copying it; arrays that are never live at once share storage
+  (`c_storage`: a few KB of stack instead of tens);
 - constants (the parameters' arrays, the policy's weights, iotas) become ``static const`` arrays,
   floating-point values written as exact hexadecimal literals;
 - ``jit``, ``custom_jvp_call``, ``custom_vjp_call``, ``custom_linear_solve`` (its ``solve``) and
@@ -39,7 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.extend import core as jcore
 
-from hexapod_mjx.runtime import native_tick, xla_tick
+from hexapod_mjx.runtime import c_storage, native_tick, xla_tick
 
 UNROLL = 8  # copies of at most this many elements are written out, larger ones loop over a table
 
@@ -1022,7 +1023,7 @@ def _function(unit: _Unit, closed: Any, name: str, storage: str = "") -> str:
     results = _emit_jaxpr(unit, jaxpr, consts, args)
     for k, ref in enumerate(results):
         unit.loop(ref.size, lambda i, k=k, ref=ref: f"out{k}[{i}] = {ref.at(i)}")
-    body = unit.body[body_start:]
+    body = c_storage.share_storage(unit.body[body_start:])
     del unit.body[body_start:]
     signature = f"{storage}int {name}({', '.join(params) or 'void'})"
     return signature + " {\n" + "\n".join(body) + "\n  return 0;\n}"
