@@ -7,11 +7,14 @@ runtime (`hexapod_mjx.runtime`), written against an array namespace ``xp`` with 
   IMU gyro and roll/pitch, joint and motor encoder angles relative to the home pose and their
   finite-difference rates, the gait phase as sin/cos, the command and the last action;
 * `residual_from_action`: a residual-task action in [-1, 1] (36,) as a `walking.Residual`, foot
-  offsets (18, times ``foot_offset_scale`` m) then motor currents (18, times ``current_scale`` A).
+  offsets (18, times ``foot_offset_scale`` m) then motor currents (18, times ``current_scale`` A);
+* `policy_action` and `policy_correction`: a trained policy in the loop, from the readings to the
+  residual (the NumPy runtime, its compiled ticks and the evaluation's rollouts all call them).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -98,3 +101,55 @@ def residual_from_action(action: Any, foot_offset_scale: Any, current_scale: Any
         foot_offset=foot_offset_scale * action[: C.NUM_JOINTS].reshape(C.NUM_LEGS, 3),
         current=current_scale * action[C.NUM_JOINTS :],
     )
+
+
+def policy_action(raw: Any, xp: Any = np) -> tuple[Any, Any]:
+    """A policy's raw output as the action applied: clipped to [-1, 1], and NaN where it is not
+    finite (a broken policy then reaches the runtime's safety supervisor as a non-finite command,
+    not as a bounded one); with whether it asked for more than [-1, 1]."""
+    clipped = xp.any(xp.abs(raw) > 1.0)
+    return xp.where(xp.isfinite(raw), xp.clip(raw, -1.0, 1.0), xp.nan), clipped
+
+
+def policy_correction(
+    policy: Callable[[Any], Any],
+    *,
+    joint: Any,
+    motor: Any,
+    gyro: Any,
+    roll_pitch: Any,
+    previous_joint: Any,
+    previous_motor: Any,
+    home_joint: Any,
+    home_motor: Any,
+    dt: float,
+    gait_phase: Any,
+    command: Any,
+    last_action: Any,
+    fade: Any,
+    foot_offset_scale: Any,
+    current_scale: Any,
+    xp: Any = np,
+) -> tuple[Residual, Any, Any]:
+    """One tick of a residual policy on one robot's readings: (residual, action, clipped).
+
+    The policy (observation -> raw action) sees `sensed_observation` of the encoder angles
+    relative to the home pose and their finite-difference rates against the previous tick's
+    readings (over `dt`), gyro, roll/pitch, the gait phase, the `command` (vx, vy, yaw rate) and its
+    last action. Its `policy_action` is weighted by `fade` (the runtime's fade-in; 1 elsewhere)
+    and scaled by `residual_from_action`.
+    """
+    observation = sensed_observation(
+        gyro=gyro,
+        roll_pitch=roll_pitch,
+        joint=joint - home_joint,
+        motor=motor - home_motor,
+        joint_rate=(joint - previous_joint) / dt,
+        motor_rate=(motor - previous_motor) / dt,
+        gait_phase=gait_phase,
+        command=command,
+        last_action=last_action,
+        xp=xp,
+    )
+    action, clipped = policy_action(policy(observation), xp)
+    return residual_from_action(fade * action, foot_offset_scale, current_scale), action, clipped

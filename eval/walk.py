@@ -103,26 +103,31 @@ def policy_step(
     angles relative to the `home` (joint, motor) pose, their finite-difference rates against the
     last tick's readings, gyro, roll and pitch, the gait `phase`, the `command` (vx, vy, yaw rate)
     and its last action; `memory` = (last joint, last motor readings, last action). Its action
-    (float32, as trained) is clipped to [-1, 1] and scaled by `residual.residual_from_action`,
-    as `envs.hexapod_env.HexapodEnv` does.
+    (float32, as trained) is clipped to [-1, 1] and scaled by `residual.residual_from_action`:
+    `residual.policy_correction`, as the runtime does.
     """
     from hexapod_mjx.runtime.policy import apply_ops
 
     prev_joint, prev_motor, last = memory
-    obs = residual.sensed_observation(
+    correction, action, _ = residual.policy_correction(
+        lambda obs: apply_ops(policy.ops, obs.astype(xp.float32), xp).astype(joint.dtype),
+        joint=joint,
+        motor=motor,
         gyro=gyro,
         roll_pitch=roll_pitch,
-        joint=joint - xp.asarray(home[0], joint.dtype),
-        motor=motor - xp.asarray(home[1], motor.dtype),
-        joint_rate=(joint - prev_joint) / dt,
-        motor_rate=(motor - prev_motor) / dt,
+        previous_joint=prev_joint,
+        previous_motor=prev_motor,
+        home_joint=xp.asarray(home[0], joint.dtype),
+        home_motor=xp.asarray(home[1], motor.dtype),
+        dt=dt,
         gait_phase=phase,
         command=command,
         last_action=last,
+        fade=1.0,
+        foot_offset_scale=policy.foot_offset_scale,
+        current_scale=policy.current_scale,
         xp=xp,
     )
-    action = xp.clip(apply_ops(policy.ops, obs.astype(xp.float32), xp), -1.0, 1.0).astype(joint.dtype)
-    correction = residual.residual_from_action(action, policy.foot_offset_scale, policy.current_scale)
     return correction, (joint, motor, action)
 
 

@@ -137,25 +137,27 @@ class RuntimeController:
     def _residual(self, r: Readings, command: np.ndarray, time: float) -> walking.Residual | None:
         if self.policy is None:
             return None
-        observation = residual.sensed_observation(
+        scales = self.bundle.policy_scales
+        correction, action, clipped = residual.policy_correction(
+            self.policy,
+            joint=r.joint_angle,
+            motor=r.motor_angle,
             gyro=r.gyro,
             roll_pitch=r.roll_pitch,
-            joint=r.joint_angle - self.home_joint,
-            motor=r.motor_angle - self.home_motor,
-            joint_rate=(r.joint_angle - self.previous_joint) / self.dt,
-            motor_rate=(r.motor_angle - self.previous_motor) / self.dt,
+            previous_joint=self.previous_joint,
+            previous_motor=self.previous_motor,
+            home_joint=self.home_joint,
+            home_motor=self.home_motor,
+            dt=self.dt,
             gait_phase=self.state.gait.phase,
             command=command,
             last_action=self.action,
+            fade=residual_fade(time, self.bundle.bringup),
+            foot_offset_scale=scales.foot_offset,
+            current_scale=scales.current,
         )
-        raw = self.policy(observation)
-        self.action_clipped = bool(np.any(np.abs(raw) > 1.0))
-        np.clip(raw, -1.0, 1.0, out=self.action)
-        self.action[~np.isfinite(raw)] = np.nan  # a non-finite action reaches the supervisor
-        scales = self.bundle.policy_scales
-        return residual.residual_from_action(
-            residual_fade(time, self.bundle.bringup) * self.action, scales.foot_offset, scales.current
-        )
+        self.action[:], self.action_clipped = action, bool(clipped)
+        return correction
 
     def tick(self, tick: int, r: Readings) -> np.ndarray:
         """Motor currents (18,) A for this tick's readings (before the supervisor's clamp)."""

@@ -69,15 +69,6 @@ def prefer_inline_execution() -> None:
     jax.config.update("jax_cpu_enable_async_dispatch", False)
 
 
-def policy_action(ops: list[PolicyOp], observation: Any, xp: Any = jnp) -> tuple[Any, Any]:
-    """The policy's action clipped to [-1, 1] (NaN where it is not finite, for the supervisor) and
-    whether it asked for more than [-1, 1]; `controller.RuntimeController`'s NumPy rule."""
-    raw = apply_ops(ops, observation, xp)
-    clipped = xp.any(xp.abs(raw) > 1.0)
-    action = xp.where(xp.isfinite(raw), xp.clip(raw, -1.0, 1.0), xp.nan)
-    return action, clipped
-
-
 def pack_outputs(
     current: Any, action: Any, action_clipped: Any, gait_phase: Any, info: walking.TickInfo
 ) -> Any:
@@ -154,22 +145,24 @@ def tick_function(
         action, clipped = last_action, jnp.asarray(False)
         correction = None
         if policy is not None:
-            joint, motor = value["joint_angle"], value["motor_angle"]
-            observation = residual.sensed_observation(
+            correction, action, clipped = residual.policy_correction(
+                lambda observation: apply_ops(list(policy), observation, jnp),
+                joint=value["joint_angle"],
+                motor=value["motor_angle"],
                 gyro=value["gyro"],
                 roll_pitch=value["roll_pitch"],
-                joint=joint - home_joint,
-                motor=motor - home_motor,
-                joint_rate=(joint - value["previous_joint"]) / dt,
-                motor_rate=(motor - value["previous_motor"]) / dt,
+                previous_joint=value["previous_joint"],
+                previous_motor=value["previous_motor"],
+                home_joint=home_joint,
+                home_motor=home_motor,
+                dt=dt,
                 gait_phase=state.gait.phase,
                 command=command_velocity,
                 last_action=last_action,
+                fade=value["residual_fade"][0],
+                foot_offset_scale=scales.foot_offset,
+                current_scale=scales.current,
                 xp=jnp,
-            )
-            action, clipped = policy_action(list(policy), observation)
-            correction = residual.residual_from_action(
-                value["residual_fade"][0] * action, scales.foot_offset, scales.current
             )
         meas = walking.Measurements(
             value["joint_angle"], value["motor_angle"], value["gyro"], value["roll_pitch"]
