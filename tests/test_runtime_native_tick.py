@@ -225,3 +225,36 @@ def test_tricky_primitives_equal_jax(cache):
             np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12, err_msg=f"output {k}")
         else:
             np.testing.assert_array_equal(got, want, err_msg=f"output {k}")
+
+
+def test_weights_read_as_float32_give_the_same_bits(both, monkeypatch):
+    """The policy's weight matrices are read from float32 copies (`_Unit.narrow`: half the memory
+    per tick); every weight is a float32 (the ONNX export's), so the currents and actions are
+    bit-identical to the tick that reads them as float64."""
+    from hexapod_mjx.runtime import xla_tick
+
+    bundle = both[True][0]
+    params = xla_tick.TickParameters.of(
+        bundle.controller.controller,
+        bundle.controller.command.velocity,
+        bundle.interface["home_joint_angle"],
+        bundle.interface["home_motor_angle"],
+        bundle.policy,
+        bundle.policy_scales,
+    )
+    narrowed = c_codegen.tick_c_source(params)
+    monkeypatch.setattr(c_codegen, "NARROW_MIN", 2**62)
+    wide = c_codegen.tick_c_source(params)
+    assert narrowed.count("static const float") >= 3 and "static const float" not in wide
+    ticks = [native_tick.NativeWalkingTick(source) for source in (narrowed, wide)]
+    rng = np.random.default_rng(0)
+    home = np.concatenate([bundle.interface["home_joint_angle"], bundle.interface["home_motor_angle"]])
+    for _ in range(50):
+        readings = home + rng.normal(0.0, 0.05, 36)
+        for tick in ticks:
+            tick.inputs[:36] = readings
+            tick.input["previous_joint"][:], tick.input["previous_motor"][:] = home[:18], home[18:]
+            tick.input["command_progress"][0] = tick.input["residual_fade"][0] = 1.0
+            tick.step()
+        assert np.abs(ticks[0].action).max() > 0.0
+        np.testing.assert_array_equal(ticks[0].outputs, ticks[1].outputs)

@@ -43,6 +43,7 @@ from jax.extend import core as jcore
 from hexapod_mjx.runtime import c_storage, native_tick, xla_tick
 
 UNROLL = 8  # copies of at most this many elements are written out, larger ones loop over a table
+NARROW_MIN = 1024  # constant matrices of at least this many elements are read as float32 where exact
 
 _C_TYPES = {
     np.dtype(np.float64): "double",
@@ -288,6 +289,8 @@ class _Unit:
         self.helpers: list[str] = []
         self.body: list[str] = []
         self.count = 0
+        self.values: dict[str, np.ndarray] = {}  # static array name -> its values
+        self.narrowed: dict[str, str] = {}  # float64 table -> its float32 copy
 
     # --- names -----------------------------------------------------------------------------------
     def fresh(self, prefix: str = "v") -> str:
@@ -323,7 +326,25 @@ class _Unit:
             init = ",\n  ".join(rows)
             self.globals.append(f"static const {ctype} {name}[{max(values.size, 1)}] = {{\n  {init}}};")
             self.tables[key] = name
+            self.values[name] = values
         return self.tables[key]
+
+    def narrow(self, ref: Ref) -> str | None:
+        """A float32 copy of a float64 constant table whose every value is a float32 (the policy's
+        weights, exported from float32): read through it, each element converts back to the same
+        double exactly, and the table takes half the memory. None for anything else."""
+        values = self.values.get(ref.expr)
+        if values is None or values.dtype != np.float64 or values.size < NARROW_MIN:
+            return None
+        if ref.expr not in self.narrowed:
+            if not np.array_equal(values.astype(np.float32).astype(np.float64), values):
+                return None
+            name = self.fresh("f")
+            items = [c_literal(v, np.float64) for v in values.ravel()]  # exact in float too
+            rows = ",\n  ".join(", ".join(items[i : i + 6]) for i in range(0, len(items), 6))
+            self.globals.append(f"static const float {name}[{values.size}] = {{\n  {rows}}};")
+            self.narrowed[ref.expr] = name
+        return self.narrowed[ref.expr]
 
     def table(self, values: np.ndarray) -> str:
         values = np.asarray(values).ravel()
@@ -612,7 +633,10 @@ def _dot_general(unit: _Unit, lhs: Ref, rhs: Ref, params: dict, out_shape, out_d
         unit.emit(f"  for (int r = 0; r < {nr}; r++) o[r] = 0;")
         unit.emit(f"  for (int k = 0; k < {nk}; k++) {{")
         unit.emit(f"    {acc} l = {lterm};")
-        unit.emit(f"    const {acc} *row = {rhs.expr} + rb + {unit.table(rk)}[k];")
+        narrow = unit.narrow(rhs)  # a weight matrix in float32 (exact): half the memory to stream
+        unit.emit(
+            f"    const {'float' if narrow else acc} *row = {narrow or rhs.expr} + rb + {unit.table(rk)}[k];"
+        )
         unit.emit(f"    for (int r = 0; r < {nr}; r++) o[r] += l * row[r];")
         unit.emit("  }")
         unit.emit("}")
