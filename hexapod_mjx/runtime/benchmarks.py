@@ -1,7 +1,7 @@
 """Benchmarks of the runtime (they print JSON; not tests): tick compute time and sim-to-sim walking.
 
     python -m hexapod_mjx.runtime.benchmarks tick [--seconds S] [--backends numpy,xla,native] [--cpu N]
-        [--hardware mujoco,udp] [--json FILE]
+        [--hardware mujoco,udp] [--priority P] [--json FILE]
     python -m hexapod_mjx.runtime.benchmarks sim2sim [--seeds 10] [--seconds 10] [--json FILE]
 
 ``tick``: the update of one tick (`loop.LoopResult.compute_ns`: counts to angles, supervisor,
@@ -14,9 +14,10 @@ and native backends compile then; native's compiled library is cached, so only i
 runs the C compiler); ``--cpu N`` pins the process, every thread, to CPU N first (as
 ``hexapod run --realtime`` does). ``--hardware udp`` runs the same against ``hexapod hw-sim`` in
 another process, pinned to another CPU: the robot across a process boundary, as in deployment,
-where the physics no longer runs on the control core between ticks. With the xla backend the
-process runs JAX's CPU computations on the calling thread (`xla_tick.prefer_inline_execution`,
-as ``hexapod run`` does).
+where the physics no longer runs on the control core between ticks. ``--priority P`` runs each
+loop under SCHED_FIFO at P (the rest of the benchmark stays on the normal scheduler). With the
+xla backend the process runs JAX's CPU computations on the calling thread
+(`xla_tick.prefer_inline_execution`, as ``hexapod run`` does).
 
 ``sim2sim``: the bundle walks on the `mujoco` backend in-process and over `udp` against
 ``hexapod hw-sim`` in another process, one run per seed, against `eval.walk.walk_rollout` in MJX
@@ -129,7 +130,13 @@ def _hw_sim(bundle_path: Path, cpu: int | None) -> tuple[subprocess.Popen, int]:
 
 
 def _tick_times(
-    bundle: B.Bundle, seconds: float, paced: bool, tick_backend: str, hardware_name: str, sim_cpu: int | None
+    bundle: B.Bundle,
+    seconds: float,
+    paced: bool,
+    tick_backend: str,
+    hardware_name: str,
+    sim_cpu: int | None,
+    priority: int | None,
 ) -> dict[str, Any]:
     started = time.perf_counter()
     controller = RuntimeController(bundle, tick_backend=tick_backend)
@@ -142,8 +149,12 @@ def _tick_times(
         hardware = MujocoHardware(controller.robot, seed=0)
     try:
         hardware.open()
+        if priority is not None:  # this thread only, for the loop only
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
         result = run_loop(hardware, controller, int(round(seconds / controller.dt)), paced=paced)
     finally:
+        if priority is not None:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         hardware.close()
         if server is not None:
             server.kill()
@@ -171,11 +182,13 @@ def tick_benchmark(
     backends: tuple[str, ...] = TICK_BACKENDS,
     cpu: int | None = None,
     hardware: tuple[str, ...] = ("mujoco",),
+    priority: int | None = None,
 ) -> dict[str, Any]:
     """Tick compute p50/p99/max with and without the policy, at the bundle's rate and at 1 kHz, for
     each tick backend (run one after the other on the same bundle) and each hardware backend
     (``mujoco`` in-process, or ``udp`` against ``hexapod hw-sim`` in another process, pinned to
-    another CPU than `cpu` when there is one), the loop pinned to `cpu` if given."""
+    another CPU than `cpu` when there is one), the loop pinned to `cpu` if given and run under
+    SCHED_FIFO at `priority` if given (as ``hexapod run --realtime``; raises where refused)."""
     from hexapod_mjx.runtime.commands import default_controller_file
 
     sim_cpu = None
@@ -191,7 +204,12 @@ def tick_benchmark(
     base = default_controller_file()
     fast_robot = base.controller.robot.replace(sim=dict(sim_dt=0.001, ctrl_dt=0.001))
     fast = base._replace(controller=dataclasses.replace(base.controller, robot=fast_robot))
-    results: dict[str, Any] = {"machine": _machine(), "pinned_cpu": cpu, "runs": []}
+    results: dict[str, Any] = {
+        "machine": _machine(),
+        "pinned_cpu": cpu,
+        "fifo_priority": priority,
+        "runs": [],
+    }
     with tempfile.TemporaryDirectory() as tmp:
         onnx = random_policy_onnx(Path(tmp) / "policy.onnx")
         scales = B.PolicyScales(0.02, 0.3)
@@ -206,7 +224,9 @@ def tick_benchmark(
                 )
                 for hw in hardware:
                     for backend in backends:
-                        run = _tick_times(B.load_bundle(path), seconds, name == "1 kHz", backend, hw, sim_cpu)
+                        run = _tick_times(
+                            B.load_bundle(path), seconds, name == "1 kHz", backend, hw, sim_cpu, priority
+                        )
                         results["runs"].append({"name": name, "policy": with_policy, **run})
     return results
 
@@ -309,6 +329,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--cpu", type=int, default=None, help="tick: pin the process to this CPU first")
     parser.add_argument(
+        "--priority",
+        type=int,
+        default=None,
+        choices=range(1, 100),
+        metavar="1-99",
+        help="tick: run each loop under SCHED_FIFO at this priority",
+    )
+    parser.add_argument(
         "--hardware",
         default="mujoco",
         help="tick: hardware backends, comma-separated (mujoco: in-process; udp: hexapod hw-sim in "
@@ -323,7 +351,7 @@ def main(argv: list[str] | None = None) -> int:
         hardware = tuple(h for h in args.hardware.split(",") if h)
         if not hardware or set(hardware) - {"mujoco", "udp"}:
             parser.error(f"--hardware {args.hardware!r}; allowed: mujoco, udp")
-        results = tick_benchmark(args.seconds or 6.0, backends, args.cpu, hardware)
+        results = tick_benchmark(args.seconds or 6.0, backends, args.cpu, hardware, args.priority)
     else:
         results = sim_to_sim(args.seeds, args.seconds or 12.0)
     text = json.dumps(results, indent=2) + "\n"
