@@ -108,20 +108,18 @@ def random_policy_onnx(path: Path, hidden: tuple[int, ...] = (256, 128), seed: i
     return path
 
 
-def _hw_sim(bundle_path: Path, cpu: int | None) -> tuple[subprocess.Popen, int]:
-    """``hexapod hw-sim`` for a bundle's robot in another process (pinned to `cpu` if given) and
-    its port."""
+def _hw_sim(bundle_path: Path | None, cpu: int | None = None, seed: int = 0) -> tuple[subprocess.Popen, int]:
+    """``hexapod hw-sim`` in another process (a bundle's robot, or the nominal one for None;
+    pinned to `cpu` if given) and its port."""
 
     def pin() -> None:  # in the child, before it starts
         if cpu is not None:
             os.sched_setaffinity(0, {cpu})
 
-    server = subprocess.Popen(
-        [sys.executable, "-m", "hexapod_mjx.cli", "hw-sim", "--bundle", str(bundle_path), "--port", "0"],
-        stdout=subprocess.PIPE,
-        text=True,
-        preexec_fn=pin,
-    )
+    cmd = [sys.executable, "-m", "hexapod_mjx.cli", "hw-sim", "--port", "0", "--seed", str(seed)]
+    if bundle_path is not None:
+        cmd += ["--bundle", str(bundle_path)]
+    server = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, preexec_fn=pin)
     line = server.stdout.readline()
     if "listening on" not in line:
         server.kill()
@@ -267,13 +265,8 @@ def _runtime_runs(
         ]
         cmd += ["--seconds", str(seconds), "--free-run", "--quiet", "--seed", str(seed)]
         if hardware == "udp":
-            server = subprocess.Popen(
-                [sys.executable, "-m", "hexapod_mjx.cli", "hw-sim", "--port", "0", "--seed", str(seed)],
-                stdout=subprocess.PIPE,
-                text=True,
-            )
-            port = server.stdout.readline().rsplit(":", 1)[1].strip()
-            cmd += ["--port", port, "--udp-timeout", "0.5"]
+            server, port = _hw_sim(None, seed=seed)
+            cmd += ["--port", str(port), "--udp-timeout", "0.5"]
         done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
         if server is not None:
             server.kill()

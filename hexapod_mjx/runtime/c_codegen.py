@@ -314,10 +314,11 @@ class _Unit:
         self.emit(f"{c_type(dtype)} {ref.expr}[{max(ref.size, 1)}];")
         return ref
 
-    def static_array(self, values: np.ndarray, prefix: str) -> str:
-        """A static const array of these values (tables and constants, shared by content)."""
+    def static_array(self, values: np.ndarray, prefix: str, ctype: str | None = None) -> str:
+        """A static const array of these values (tables and constants, shared by content), of
+        `ctype` (default: the values' own type; another one must hold every value exactly)."""
         values = np.asarray(values)
-        ctype = c_type(values.dtype)
+        ctype = ctype or c_type(values.dtype)
         key = (ctype, values.shape, values.tobytes())
         if key not in self.tables:
             name = self.fresh(prefix)
@@ -339,11 +340,7 @@ class _Unit:
         if ref.expr not in self.narrowed:
             if not np.array_equal(values.astype(np.float32).astype(np.float64), values):
                 return None
-            name = self.fresh("f")
-            items = [c_literal(v, np.float64) for v in values.ravel()]  # exact in float too
-            rows = ",\n  ".join(", ".join(items[i : i + 6]) for i in range(0, len(items), 6))
-            self.globals.append(f"static const float {name}[{values.size}] = {{\n  {rows}}};")
-            self.narrowed[ref.expr] = name
+            self.narrowed[ref.expr] = self.static_array(values, "f", ctype="float")
         return self.narrowed[ref.expr]
 
     def table(self, values: np.ndarray) -> str:

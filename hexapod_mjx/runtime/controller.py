@@ -25,9 +25,6 @@ from hexapod_mjx.runtime.policy import MlpPolicy
 TICK_BACKENDS = ("numpy", "xla", "native")
 
 
-__all__ = ["TICK_BACKENDS", "Readings", "RuntimeController", "smoothstep"]
-
-
 def smoothstep(x: float) -> float:
     """3 x^2 - 2 x^3 on [0, 1]: zero slope at both ends (the interpolation to home)."""
     return x * x * (3.0 - 2.0 * x)
@@ -107,9 +104,10 @@ class RuntimeController:
                     "(the generated C tick); re-export it with `hexapod export`"
                 )
             self.compiled_tick = native_tick.NativeWalkingTick(bundle.tick_c)
-        self.packed_readings = np.zeros(READINGS_SIZE)
-        self.readings = readings_views(self.packed_readings)
-        if self.compiled_tick is not None:
+        if self.compiled_tick is None:
+            self.packed_readings = np.zeros(READINGS_SIZE)
+            self.readings = readings_views(self.packed_readings)
+        else:
             compiled = self.compiled_tick
             self.action = compiled.action  # a view, zeros until walking
             self.state = None  # the walking state lives in the compiled tick (its carry)
