@@ -25,3 +25,23 @@ _CACHE = pathlib.Path(
 )
 jax.config.update("jax_compilation_cache_dir", str(_CACHE))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+# The suite runs on two workers, one test file per worker at a time (`--dist loadfile`), in the
+# order of collection. Files are handed out as workers become free, so the wall time is closest
+# to half the total when the longest files go first (longest-processing-time-first scheduling)
+# rather than alphabetically, which left test_walking.py, one of the longest, for the end.
+# The order: the slowest files of the suite on the 2-core CI machine (--durations, 2026-12-13).
+SLOWEST_FILES_FIRST = (
+    "test_envs.py",
+    "test_gradients.py",
+    "test_walking.py",
+    "test_tune.py",
+    "test_float32_suite.py",
+    "test_cli.py",
+    "test_eval_report.py",
+)
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: i for i, name in enumerate(SLOWEST_FILES_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: files stay whole

@@ -205,6 +205,24 @@ def test_config_round_trips_and_its_reward_scales_reach_the_task():
         from_dict(TrainConfig, {"rewards": {"power": -1.0}})
 
 
+def test_reward_overrides_of_the_command_line():
+    import argparse
+
+    from hexapod_mjx.training import train_cli
+
+    parser = argparse.ArgumentParser()
+    train_cli.add_arguments(parser)
+    args = parser.parse_args(["--reward", "electrical_power=-0.05", "--reward", "alive=0.8"])
+    rewards = train_cli.config_from_args(args).rewards
+    default = TrainConfig().rewards
+    assert rewards == dataclasses.replace(default, electrical_power=-0.05, alive=0.8)
+    assert train_cli.config_from_args(parser.parse_args([])).rewards == default
+    for bad, message in (("power=-1", "NAME one of tracking_velocity"), ("alive", "NAME=VALUE"),
+                         ("alive=nan", "finite"), ("alive=x", "finite")):  # fmt: skip
+        with pytest.raises(ValueError, match=f"--reward '{bad}': .*{message}"):
+            train_cli.reward_overrides([bad])
+
+
 def test_push_scale_is_checked(env):
     with pytest.raises(ValueError, match=r"push_scale = 1.5; allowed range: \[0, 1\]"):
         env.push_scale = 1.5

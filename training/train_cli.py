@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import os
 import sys
@@ -41,6 +42,40 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--eval-seconds", type=positive_float_arg, default=12.0, metavar="S")
     parser.add_argument("--no-eval", action="store_true", help="skip the held-out comparison")
     parser.add_argument("--jax-cache", default=DEFAULT_JAX_CACHE, metavar="DIR", help="'' to disable")
+    parser.add_argument(
+        "--reward",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="override one of TrainConfig.rewards (an envs.task.RewardScales field); repeatable",
+    )
+
+
+def reward_overrides(items: list[str]):
+    """The `RewardScales` of ``TrainConfig().rewards`` with ``NAME=VALUE`` overrides applied.
+
+    Raises ValueError naming the item when the name is not a RewardScales field or the value is
+    not a finite number.
+    """
+    import math
+
+    from hexapod_mjx.training.residual_config import TrainConfig
+
+    rewards = TrainConfig().rewards
+    names = [f.name for f in dataclasses.fields(rewards)]
+    changes: dict[str, float] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or name not in names:
+            raise ValueError(f"--reward {item!r}: expected NAME=VALUE with NAME one of {', '.join(names)}")
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not math.isfinite(value):
+            raise ValueError(f"--reward {item!r}: VALUE must be a finite number")
+        changes[name] = value
+    return dataclasses.replace(rewards, **changes)
 
 
 def config_from_args(args: argparse.Namespace):
@@ -54,6 +89,8 @@ def config_from_args(args: argparse.Namespace):
         fields["num_envs"] = args.num_envs
     if args.push_force is not None:
         fields["push_force"] = args.push_force
+    if args.reward:
+        fields["rewards"] = reward_overrides(args.reward)
     return TrainConfig(**fields)
 
 
@@ -76,7 +113,11 @@ def run(args: argparse.Namespace) -> int:
             jax.config.update("jax_compilation_cache_dir", args.jax_cache)
         from hexapod_mjx.training import residual_eval, residual_export, residual_train
 
-        config = config_from_args(args)
+        try:
+            config = config_from_args(args)
+        except ValueError as e:
+            print(f"hexapod train: {e}", file=sys.stderr)
+            return 2
         run_dir = Path(args.resume or args.run_dir or DEFAULT_ROOT / f"residual-s{config.seed}")
         if not args.resume and (run_dir / residual_train.META).exists():
             print(
