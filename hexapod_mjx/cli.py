@@ -58,15 +58,24 @@ def batch_sizes_arg(text: str) -> tuple[int, ...]:
     return sizes
 
 
-def positive_float_arg(text: str) -> float:
-    """Parses a finite number > 0."""
+def _float_arg(text: str, ok: Callable[[float], bool], allowed: str) -> float:
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"{text!r}: must be a finite number > 0")
+    if not (math.isfinite(value) and ok(value)):
+        raise argparse.ArgumentTypeError(f"{text!r}: must be a finite number {allowed}")
     return value
+
+
+def positive_float_arg(text: str) -> float:
+    """Parses a finite number > 0."""
+    return _float_arg(text, lambda v: v > 0, "> 0")
+
+
+def nonnegative_float_arg(text: str) -> float:
+    """Parses a finite number >= 0."""
+    return _float_arg(text, lambda v: v >= 0, ">= 0")
 
 
 # --- info ----------------------------------------------------------------------------------------

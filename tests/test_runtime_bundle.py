@@ -129,3 +129,23 @@ def test_export_defaults_to_the_tuned_gait_when_it_ships(monkeypatch):
 
     monkeypatch.setattr(config, "default_controller", missing)
     assert default_controller_file() == config.thesis_controller()
+
+
+def test_the_shipped_policy_brings_its_training_metadata(tmp_path):
+    """``hexapod export --policy checkpoints/residual_policy.onnx`` takes the action scales and
+    base controller from ``residual_policy.json`` beside it (as from ``export/policy.json`` of a
+    run); an ONNX file without one gets None (the task's default scales)."""
+    import shutil
+
+    from hexapod_mjx.runtime.commands import policy_training_metadata
+
+    shipped = pathlib.Path(__file__).parent.parent / "checkpoints" / "residual_policy.onnx"
+    doc = policy_training_metadata(str(shipped))
+    assert doc == json.loads(shipped.with_suffix(".json").read_text())
+    assert doc["format"] == "hexapod-mjx residual policy"
+    assert {a["name"] for a in doc["action"]} == {"foot_offset", "current"}
+    alone = shutil.copy(shipped, tmp_path / "policy.onnx")
+    assert policy_training_metadata(str(alone)) is None
+    (tmp_path / "policy.json").write_text(json.dumps({"format": "other"}))
+    with pytest.raises(ValueError, match="not a residual policy metadata file"):
+        policy_training_metadata(str(alone))

@@ -206,3 +206,19 @@ def test_memoized_numpy_constants_are_exact_read_only_and_bypassed_under_jax(mon
     ):
         monkeypatch.setattr(module, name, getattr(module, name).__wrapped__)
     assert np.array_equal(cached, currents())
+
+
+def test_a_paced_replay_that_spins_gives_the_same_commands_at_the_rate(recorded):
+    """Pacing, with the last 2 ms of each 4 ms period busy-waited (`run_loop(spin_us=...)`),
+    changes when a tick runs, not what it computes; the absolute deadlines hold the mean period."""
+    bundle_path, log_path = recorded
+    free = _replay(bundle_path, log_path)
+    controller = RuntimeController(B.load_bundle(bundle_path))
+    hardware = ReplayHardware(log_path)
+    hardware.open()
+    result = run_loop(hardware, controller, 100, paced=True, spin_us=2000.0)
+    np.testing.assert_array_equal(hardware.commands[:100], free[:100])
+    mean_period = np.mean(result.period_ns[1:100]) * 1e-9
+    assert mean_period == pytest.approx(controller.dt, rel=0.1)
+    with pytest.raises(ValueError, match=r"spin_us = -1.0; allowed range: \[0, inf\)"):
+        run_loop(hardware, controller, 1, spin_us=-1.0)

@@ -1,7 +1,7 @@
 """Benchmarks of the runtime (they print JSON; not tests): tick compute time and sim-to-sim walking.
 
     python -m hexapod_mjx.runtime.benchmarks tick [--seconds S] [--backends numpy,xla,native] [--cpu N]
-        [--hardware mujoco,udp] [--priority P] [--json FILE]
+        [--hardware mujoco,udp] [--priority P] [--spin-us US] [--policy FILE.onnx] [--json FILE]
     python -m hexapod_mjx.runtime.benchmarks sim2sim [--seeds 10] [--seconds 10] [--json FILE]
 
 ``tick``: the update of one tick (`loop.LoopResult.compute_ns`: counts to angles, supervisor,
@@ -135,6 +135,7 @@ def _tick_times(
     hardware_name: str,
     sim_cpu: int | None,
     priority: int | None,
+    spin_us: float,
 ) -> dict[str, Any]:
     started = time.perf_counter()
     controller = RuntimeController(bundle, tick_backend=tick_backend)
@@ -149,7 +150,8 @@ def _tick_times(
         hardware.open()
         if priority is not None:  # this thread only, for the loop only
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        result = run_loop(hardware, controller, int(round(seconds / controller.dt)), paced=paced)
+        ticks = int(round(seconds / controller.dt))
+        result = run_loop(hardware, controller, ticks, paced=paced, spin_us=spin_us if paced else 0.0)
     finally:
         if priority is not None:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
@@ -181,13 +183,18 @@ def tick_benchmark(
     cpu: int | None = None,
     hardware: tuple[str, ...] = ("mujoco",),
     priority: int | None = None,
+    spin_us: float = 0.0,
+    policy: Path | None = None,
 ) -> dict[str, Any]:
     """Tick compute p50/p99/max with and without the policy, at the bundle's rate and at 1 kHz, for
     each tick backend (run one after the other on the same bundle) and each hardware backend
     (``mujoco`` in-process, or ``udp`` against ``hexapod hw-sim`` in another process, pinned to
     another CPU than `cpu` when there is one), the loop pinned to `cpu` if given and run under
-    SCHED_FIFO at `priority` if given (as ``hexapod run --realtime``; raises where refused)."""
-    from hexapod_mjx.runtime.commands import default_controller_file
+    SCHED_FIFO at `priority` if given (as ``hexapod run --realtime``; raises where refused), the
+    paced loops busy-waiting the last `spin_us` of each period (`loop.run_loop`). The policy: the
+    ONNX file `policy` from ``hexapod train`` (its scales from the metadata beside it; e.g. the
+    shipped ``checkpoints/residual_policy.onnx``), or None for `random_policy_onnx`."""
+    from hexapod_mjx.runtime.commands import default_controller_file, policy_training_metadata
 
     sim_cpu = None
     if cpu is not None:
@@ -206,11 +213,21 @@ def tick_benchmark(
         "machine": _machine(),
         "pinned_cpu": cpu,
         "fifo_priority": priority,
+        "spin_us": spin_us,
         "runs": [],
     }
     with tempfile.TemporaryDirectory() as tmp:
-        onnx = random_policy_onnx(Path(tmp) / "policy.onnx")
-        scales = B.PolicyScales(0.02, 0.3)
+        if policy is None:
+            onnx = random_policy_onnx(Path(tmp) / "policy.onnx")
+            scales = B.PolicyScales(0.02, 0.3)
+        else:
+            trained = policy_training_metadata(str(policy))
+            if trained is None:
+                raise ValueError(f"tick benchmark: {policy} has no hexapod train metadata beside it")
+            onnx = policy
+            scale_of = {a["name"]: a["scale"] for a in trained["action"]}
+            scales = B.PolicyScales(scale_of["foot_offset"], scale_of["current"])
+        results["policy"] = str(policy) if policy is not None else "random (random_policy_onnx)"
         for name, cf in (("bundle rate", base), ("1 kHz", fast)):
             for with_policy in (False, True):
                 path = B.export_bundle(
@@ -222,9 +239,9 @@ def tick_benchmark(
                 )
                 for hw in hardware:
                     for backend in backends:
-                        run = _tick_times(
-                            B.load_bundle(path), seconds, name == "1 kHz", backend, hw, sim_cpu, priority
-                        )
+                        paced = name == "1 kHz"
+                        bundle = B.load_bundle(path)
+                        run = _tick_times(bundle, seconds, paced, backend, hw, sim_cpu, priority, spin_us)
                         results["runs"].append({"name": name, "policy": with_policy, **run})
     return results
 
@@ -335,6 +352,20 @@ def main(argv: list[str] | None = None) -> int:
         help="tick: hardware backends, comma-separated (mujoco: in-process; udp: hexapod hw-sim in "
         "another process, on another CPU than --cpu)",
     )
+    parser.add_argument(
+        "--spin-us",
+        type=float,
+        default=0.0,
+        metavar="US",
+        help="tick: the paced loops busy-wait the last US microseconds of each period",
+    )
+    parser.add_argument(
+        "--policy",
+        type=Path,
+        default=None,
+        metavar="FILE.onnx",
+        help="tick: the policy from hexapod train (default: a random 118-256-128-36 one)",
+    )
     args = parser.parse_args(argv)
     if args.which == "tick":
         backends = tuple(b for b in args.backends.split(",") if b)
@@ -344,7 +375,9 @@ def main(argv: list[str] | None = None) -> int:
         hardware = tuple(h for h in args.hardware.split(",") if h)
         if not hardware or set(hardware) - {"mujoco", "udp"}:
             parser.error(f"--hardware {args.hardware!r}; allowed: mujoco, udp")
-        results = tick_benchmark(args.seconds or 6.0, backends, args.cpu, hardware, args.priority)
+        results = tick_benchmark(
+            args.seconds or 6.0, backends, args.cpu, hardware, args.priority, args.spin_us, args.policy
+        )
     else:
         results = sim_to_sim(args.seeds, args.seconds or 12.0)
     text = json.dumps(results, indent=2) + "\n"

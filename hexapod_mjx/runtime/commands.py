@@ -63,8 +63,10 @@ def default_controller_file():
 
 
 def policy_training_metadata(policy_onnx: str) -> dict | None:
-    """The ``policy.json`` that ``hexapod train`` writes beside its ONNX file, or None."""
-    path = pathlib.Path(policy_onnx).with_name("policy.json")
+    """The metadata that ``hexapod train`` writes beside its ONNX file, under the same name with
+    ``.json`` (``export/policy.json``, or ``checkpoints/residual_policy.json`` for the shipped
+    copy), or None."""
+    path = pathlib.Path(policy_onnx).with_suffix(".json")
     if not path.is_file():
         return None
     doc = json.loads(path.read_text(encoding="utf-8"))
@@ -76,7 +78,7 @@ def policy_training_metadata(policy_onnx: str) -> dict | None:
 def run_export(args: argparse.Namespace) -> int:
     """Writes the bundle and prints its manifest.
 
-    With a policy from ``hexapod train`` (its ``policy.json`` beside the ONNX file), the action
+    With a policy from ``hexapod train`` (its ``.json`` metadata beside the ONNX file), the action
     scales and, unless ``--params`` is given, the base controller come from that file, so the
     bundle runs the policy on the controller it was trained on; other ONNX files get the residual
     task's default scales."""
@@ -88,7 +90,7 @@ def run_export(args: argparse.Namespace) -> int:
         controller = config.load_controller(args.params)
     elif trained is not None:
         controller = config.parse_controller_document(
-            trained["base_controller"], "policy.json base_controller"
+            trained["base_controller"], "policy metadata base_controller"
         )
     else:
         controller = default_controller_file()
@@ -115,7 +117,8 @@ def run_export(args: argparse.Namespace) -> int:
 # --- run -----------------------------------------------------------------------------------------
 def add_run_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``hexapod run``."""
-    from hexapod_mjx.cli import positive_float_arg as _positive  # here: hexapod_mjx.cli imports us
+    from hexapod_mjx.cli import nonnegative_float_arg  # here: hexapod_mjx.cli imports us
+    from hexapod_mjx.cli import positive_float_arg as _positive
     from hexapod_mjx.runtime.controller import TICK_BACKENDS
 
     parser.add_argument("--bundle", required=True, metavar="DIR", help="bundle from hexapod export")
@@ -140,6 +143,14 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--rt-priority", type=int, default=80, choices=range(1, 100), metavar="1-99")
     parser.add_argument("--cpu", type=int, default=None, help="with --realtime: the CPU (default: the last)")
+    parser.add_argument(
+        "--spin-us",
+        type=nonnegative_float_arg,
+        default=0.0,
+        metavar="US",
+        help="busy-wait the last US microseconds before each deadline instead of sleeping (>= the "
+        "period: never sleep; for a CPU reserved to the loop, see runtime.loop.run_loop)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no status line")
     parser.add_argument(
         "--tick-backend",
@@ -254,6 +265,7 @@ def run_run(args: argparse.Namespace) -> int:
             report=_report_event,
             status=None if args.quiet else _status_printer(controller.dt),
             estop=estop,
+            spin_us=args.spin_us,
         )
     finally:
         for s, handler in previous.items():

@@ -136,6 +136,7 @@ def run_loop(
     status: Callable[[int, LoopResult], None] | None = None,
     after_fault_seconds: float = 0.1,
     estop: list[str] | None = None,
+    spin_us: float = 0.0,
 ) -> LoopResult:
     """Runs the controller on the hardware for up to `ticks` ticks.
 
@@ -151,7 +152,16 @@ def run_loop(
       after_fault_seconds: the loop ends this long after a fault (drives disabled, zero current).
       estop: a software E-stop: the loop trips as soon as this list is non-empty (its first
         element is the cause, e.g. the signal a handler caught).
+      spin_us: paced only: sleep until this long before each deadline, then busy-wait for it
+        (0: sleep the whole way). A core that never sleeps keeps its caches and, on a virtual
+        machine, its vCPU; for a CPU reserved to the loop (under SCHED_FIFO the kernel's
+        real-time throttling preempts a loop that spins most of each period).
+
+    Raises:
+      ValueError: `spin_us` is negative or not finite.
     """
+    if not (np.isfinite(spin_us) and spin_us >= 0.0):
+        raise ValueError(f"run_loop: spin_us = {spin_us}; allowed range: [0, inf) microseconds")
     robot = controller.robot
     dt = controller.dt
     bundle = controller.bundle
@@ -178,6 +188,7 @@ def run_loop(
     command = np.zeros(18)
     zero = np.zeros(18)
     period = int(round(dt * 1e9))
+    spin_ns = int(round(spin_us * 1e3))
     fault_tick = None
     status_every = max(1, int(round(1.0 / dt)))
     gc.collect()
@@ -248,9 +259,11 @@ def run_loop(
                 result.end = "fault"
                 break
             if paced:
-                remaining = deadline - time.monotonic_ns()
+                remaining = deadline - spin_ns - time.monotonic_ns()
                 if remaining > 0:
                     time.sleep(remaining * 1e-9)
+                while spin_ns and time.monotonic_ns() < deadline:
+                    pass
     finally:
         gc.enable()
         gc.unfreeze()
