@@ -27,9 +27,10 @@ jax.config.update("jax_compilation_cache_dir", str(_CACHE))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 # The suite runs on two workers, one test file per worker at a time (`--dist loadfile`), in the
-# order of collection. Files are handed out as workers become free, so the wall time is closest
-# to half the total when the longest files go first (longest-processing-time-first scheduling)
-# rather than alphabetically, which left test_walking.py, one of the longest, for the end.
+# order of collection (`--no-loadscope-reorder`; xdist's default order is by the number of tests
+# in a file, which left the single 200-s test of test_float32_suite.py for the end). Files are
+# handed out as workers become free, so the wall time is closest to half the total when the
+# longest files go first (longest-processing-time-first scheduling).
 # The order: the slowest files of the suite on the 2-core CI machine (--durations, 2026-12-13).
 SLOWEST_FILES_FIRST = (
     "test_envs.py",
