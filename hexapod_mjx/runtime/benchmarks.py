@@ -1,7 +1,7 @@
 """Benchmarks of the runtime (they print JSON; not tests): tick compute time and sim-to-sim walking.
 
     python -m hexapod_mjx.runtime.benchmarks tick [--seconds S] [--backends numpy,xla,native] [--cpu N]
-        [--hardware mujoco,udp] [--priority P] [--spin-us US] [--policy FILE.onnx] [--json FILE]
+        [--hardware mujoco,udp] [--priority P] [--spin-us US,...] [--policy FILE.onnx] [--json FILE]
     python -m hexapod_mjx.runtime.benchmarks sim2sim [--seeds 10] [--seconds 10] [--json FILE]
 
 ``tick``: the update of one tick (`loop.LoopResult.compute_ns`: counts to angles, supervisor,
@@ -165,6 +165,7 @@ def _tick_times(
     return {
         "tick_backend": tick_backend,
         "hardware": hardware_name,
+        "spin_us": spin_us if paced else 0.0,
         "control_hz": round(1.0 / controller.dt),
         "paced": paced,
         "startup_s": round(startup, 2),
@@ -183,7 +184,7 @@ def tick_benchmark(
     cpu: int | None = None,
     hardware: tuple[str, ...] = ("mujoco",),
     priority: int | None = None,
-    spin_us: float = 0.0,
+    spin_us: tuple[float, ...] = (0.0,),
     policy: Path | None = None,
 ) -> dict[str, Any]:
     """Tick compute p50/p99/max with and without the policy, at the bundle's rate and at 1 kHz, for
@@ -191,7 +192,8 @@ def tick_benchmark(
     (``mujoco`` in-process, or ``udp`` against ``hexapod hw-sim`` in another process, pinned to
     another CPU than `cpu` when there is one), the loop pinned to `cpu` if given and run under
     SCHED_FIFO at `priority` if given (as ``hexapod run --realtime``; raises where refused), the
-    paced loops busy-waiting the last `spin_us` of each period (`loop.run_loop`). The policy: the
+    paced loops run once for each of `spin_us`, busy-waiting that long before each deadline
+    (`loop.run_loop`; the free-running ones do not wait). The policy: the
     ONNX file `policy` from ``hexapod train`` (its scales from the metadata beside it; e.g. the
     shipped ``checkpoints/residual_policy.onnx``), or None for `random_policy_onnx`."""
     from hexapod_mjx.runtime.commands import default_controller_file, policy_training_metadata
@@ -213,7 +215,6 @@ def tick_benchmark(
         "machine": _machine(),
         "pinned_cpu": cpu,
         "fifo_priority": priority,
-        "spin_us": spin_us,
         "runs": [],
     }
     with tempfile.TemporaryDirectory() as tmp:
@@ -240,9 +241,10 @@ def tick_benchmark(
                 for hw in hardware:
                     for backend in backends:
                         paced = name == "1 kHz"
-                        bundle = B.load_bundle(path)
-                        run = _tick_times(bundle, seconds, paced, backend, hw, sim_cpu, priority, spin_us)
-                        results["runs"].append({"name": name, "policy": with_policy, **run})
+                        for spin in spin_us if paced else (0.0,):
+                            bundle = B.load_bundle(path)
+                            run = _tick_times(bundle, seconds, paced, backend, hw, sim_cpu, priority, spin)
+                            results["runs"].append({"name": name, "policy": with_policy, **run})
     return results
 
 
@@ -354,10 +356,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument(
         "--spin-us",
-        type=float,
-        default=0.0,
-        metavar="US",
-        help="tick: the paced loops busy-wait the last US microseconds of each period",
+        default="0",
+        metavar="US,...",
+        help="tick: the paced loops busy-wait the last US microseconds of each period; one run each "
+        "(e.g. 0,1000: sleeping, and never sleeping at 1 kHz)",
     )
     parser.add_argument(
         "--policy",
@@ -375,8 +377,14 @@ def main(argv: list[str] | None = None) -> int:
         hardware = tuple(h for h in args.hardware.split(",") if h)
         if not hardware or set(hardware) - {"mujoco", "udp"}:
             parser.error(f"--hardware {args.hardware!r}; allowed: mujoco, udp")
+        try:
+            spins = tuple(float(v) for v in args.spin_us.split(","))
+        except ValueError:
+            spins = ()
+        if not spins or not all(np.isfinite(v) and v >= 0 for v in spins):
+            parser.error(f"--spin-us {args.spin_us!r}: comma-separated microseconds >= 0")
         results = tick_benchmark(
-            args.seconds or 6.0, backends, args.cpu, hardware, args.priority, args.spin_us, args.policy
+            args.seconds or 6.0, backends, args.cpu, hardware, args.priority, spins, args.policy
         )
     else:
         results = sim_to_sim(args.seeds, args.seconds or 12.0)
