@@ -205,22 +205,39 @@ def test_config_round_trips_and_its_reward_scales_reach_the_task():
         from_dict(TrainConfig, {"rewards": {"power": -1.0}})
 
 
-def test_reward_overrides_of_the_command_line():
+def test_command_line_overrides_reach_the_config_and_name_bad_fields():
     import argparse
 
     from hexapod_mjx.training import train_cli
 
     parser = argparse.ArgumentParser()
     train_cli.add_arguments(parser)
-    args = parser.parse_args(["--reward", "electrical_power=-0.05", "--reward", "alive=0.8"])
-    rewards = train_cli.config_from_args(args).rewards
-    default = TrainConfig().rewards
-    assert rewards == dataclasses.replace(default, electrical_power=-0.05, alive=0.8)
-    assert train_cli.config_from_args(parser.parse_args([])).rewards == default
-    for bad, message in (("power=-1", "NAME one of tracking_velocity"), ("alive", "NAME=VALUE"),
-                         ("alive=nan", "finite"), ("alive=x", "finite")):  # fmt: skip
-        with pytest.raises(ValueError, match=f"--reward '{bad}': .*{message}"):
-            train_cli.reward_overrides([bad])
+
+    def config(*argv):
+        return train_cli.config_from_args(parser.parse_args(list(argv)))
+
+    default = TrainConfig()
+    assert config() == default
+    got = config(
+        "--reward", "electrical_power=-0.05", "--set", "rewards.alive=0.8", "--set", "entropy_coef=0",
+        "--set", "actor_hidden=[64,32]", "--set", "activation=relu", "--num-envs", "64",
+    )  # fmt: skip
+    rewards = dataclasses.replace(default.rewards, electrical_power=-0.05, alive=0.8)
+    assert got == dataclasses.replace(
+        default, rewards=rewards, entropy_coef=0.0, actor_hidden=(64, 32), activation="relu", num_envs=64
+    )
+    for argv, message in (
+        (("--reward", "power=-1"), r"TrainConfig.rewards: unknown field\(s\) power; allowed: tracking_v"),
+        (("--set", "entropy=0"), r"TrainConfig: unknown field\(s\) entropy"),
+        (("--set", "num_envs=1.5"), "TrainConfig.num_envs = 1.5; expected an integer"),
+        (("--set", "num_mini_batches=5"), "TrainConfig.num_mini_batches"),  # 256 x 24 not divisible
+        (("--set", "activation=gelu"), "TrainConfig.activation"),
+        (("--reward", "alive"), "'rewards.alive': expected FIELD=VALUE"),
+        (("--reward", "alive=NaN"), "'rewards.alive=NaN': VALUE must be finite"),
+        (("--reward", "alive=x"), "TrainConfig.rewards.alive = 'x'; expected a number"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            config(*argv)
 
 
 def test_push_scale_is_checked(env):

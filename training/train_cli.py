@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import dataclasses
 import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -43,43 +43,64 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-eval", action="store_true", help="skip the held-out comparison")
     parser.add_argument("--jax-cache", default=DEFAULT_JAX_CACHE, metavar="DIR", help="'' to disable")
     parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override a TrainConfig field (training/residual_config.py), VALUE as JSON (0.001, "
+        "[64,64], relu); repeatable; e.g. --set entropy_coef=0",
+    )
+    parser.add_argument(
         "--reward",
         action="append",
         default=[],
         metavar="NAME=VALUE",
-        help="override one of TrainConfig.rewards (an envs.task.RewardScales field); repeatable",
+        help="override one of the training's reward scales (an envs.task.RewardScales field): "
+        "--set rewards.NAME=VALUE; repeatable",
     )
 
 
-def reward_overrides(items: list[str]):
-    """The `RewardScales` of ``TrainConfig().rewards`` with ``NAME=VALUE`` overrides applied.
+def config_overrides(items: list[str]) -> dict[str, Any]:
+    """``FIELD=VALUE`` items as a nested mapping for `params.from_dict` (``rewards.alive=1.5`` ->
+    ``{"rewards": {"alive": 1.5}}``). VALUE is read as JSON, a bare word as a string.
 
-    Raises ValueError naming the item when the name is not a RewardScales field or the value is
-    not a finite number.
+    Raises ValueError naming the item when it has no ``=`` or its number is not finite (the
+    field names, types and ranges are checked when the `TrainConfig` is built).
     """
-    import math
-
-    from hexapod_mjx.training.residual_config import TrainConfig
-
-    rewards = TrainConfig().rewards
-    names = [f.name for f in dataclasses.fields(rewards)]
-    changes: dict[str, float] = {}
+    out: dict[str, Any] = {}
     for item in items:
         name, sep, text = item.partition("=")
-        if not sep or name not in names:
-            raise ValueError(f"--reward {item!r}: expected NAME=VALUE with NAME one of {', '.join(names)}")
+        if not sep or not name:
+            raise ValueError(f"{item!r}: expected FIELD=VALUE")
         try:
-            value = float(text)
-        except ValueError:
-            value = math.nan
-        if not math.isfinite(value):
-            raise ValueError(f"--reward {item!r}: VALUE must be a finite number")
-        changes[name] = value
-    return dataclasses.replace(rewards, **changes)
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        numbers = value if isinstance(value, list) else [value]
+        if any(isinstance(v, float) and not math.isfinite(v) for v in numbers):
+            raise ValueError(f"{item!r}: VALUE must be finite")
+        *parents, leaf = name.split(".")
+        node = out
+        for part in parents:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ValueError(f"{item!r}: {part} is set twice, as a value and as a group")
+        node[leaf] = value
+    return out
+
+
+def _merged(base: dict[str, Any], changes: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in changes.items():
+        both = isinstance(value, dict) and isinstance(out.get(key), dict)
+        out[key] = _merged(out[key], value) if both else value
+    return out
 
 
 def config_from_args(args: argparse.Namespace):
-    """The `TrainConfig` of the command line (range errors name the field)."""
+    """The `TrainConfig` of the command line (unknown fields, wrong kinds and range errors name
+    the field)."""
+    from hexapod_mjx.params import from_dict, to_dict
     from hexapod_mjx.training.residual_config import TrainConfig
 
     fields: dict[str, Any] = dict(
@@ -89,9 +110,11 @@ def config_from_args(args: argparse.Namespace):
         fields["num_envs"] = args.num_envs
     if args.push_force is not None:
         fields["push_force"] = args.push_force
-    if args.reward:
-        fields["rewards"] = reward_overrides(args.reward)
-    return TrainConfig(**fields)
+    config = TrainConfig(**fields)
+    items = [*args.set, *(f"rewards.{item}" for item in args.reward)]
+    if not items:
+        return config
+    return from_dict(TrainConfig, _merged(to_dict(config), config_overrides(items)))
 
 
 def progress_line(row: dict[str, float], budget_s: float) -> str:
