@@ -34,7 +34,7 @@ def env() -> HexapodEnv:
 def zero_action_rollout(env):
     """Two randomized robots, 0.6 s: zero residual action, the base controller alone
     (`step_base`), and the walking rollout of eval.walk from the same states."""
-    states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(3), 2))
+    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(3), 2))  # eager: ~80 s
     zero = jnp.zeros((2, env.action_size))
 
     def rollout(step):
@@ -102,7 +102,7 @@ def test_randomization_is_redrawn_at_every_reset_within_its_ranges(env):
     assert np.array_equal(stiffness[0], stiffness[1])  # the same key draws the same robot
     assert not np.array_equal(stiffness[0], stiffness[2])
     nominal_env = HexapodEnv(dataclasses.replace(STRAIGHT, randomize=False))
-    fixed = nominal_env.reset(jax.random.PRNGKey(7)).pipeline_state.variation
+    fixed = jax.jit(lambda k: nominal_env.reset(k).pipeline_state.variation)(jax.random.PRNGKey(7))
     assert np.array_equal(fixed.tendon_stiffness, nominal.tendon_stiffness)
 
 
@@ -170,8 +170,8 @@ def test_pushes_commands_and_action_flags(env):
             command_seconds=0.05,
         )
     )
-    step = jax.jit(pushy.step)
-    s = pushy.reset(jax.random.PRNGKey(1))
+    step, reset = jax.jit(pushy.step), jax.jit(pushy.reset)  # an eager MJX reset costs a minute
+    s = reset(jax.random.PRNGKey(1))
     forces, commands = [], []
     for _ in range(60):
         s = step(s, jnp.zeros(pushy.action_size))
@@ -187,7 +187,7 @@ def test_pushes_commands_and_action_flags(env):
     hi = [t.vx_range[1], t.vy_range[1], t.yaw_rate_range[1]]
     assert np.all((np.stack(commands) >= lo) & (np.stack(commands) <= hi))
     # action handling: NaN -> 0 and flagged, out of range -> clipped and flagged
-    s0 = pushy.reset(jax.random.PRNGKey(2))
+    s0 = reset(jax.random.PRNGKey(2))
     ref = step(s0, jnp.zeros(pushy.action_size))
     bad = step(s0, jnp.zeros(pushy.action_size).at[3].set(jnp.nan))
     assert np.array_equal(ref.pipeline_state.data.qpos, bad.pipeline_state.data.qpos)
