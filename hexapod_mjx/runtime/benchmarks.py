@@ -196,7 +196,11 @@ def tick_benchmark(
     (`loop.run_loop`; the free-running ones do not wait). The policy: the
     ONNX file `policy` from ``hexapod train`` (its scales from the metadata beside it; e.g. the
     shipped ``checkpoints/residual_policy.onnx``), or None for `random_policy_onnx`."""
-    from hexapod_mjx.runtime.commands import default_controller_file, policy_training_metadata
+    from hexapod_mjx.runtime.commands import (
+        default_controller_file,
+        policy_training_metadata,
+        trained_policy_scales,
+    )
 
     sim_cpu = None
     if cpu is not None:
@@ -226,8 +230,7 @@ def tick_benchmark(
             if trained is None:
                 raise ValueError(f"tick benchmark: {policy} has no hexapod train metadata beside it")
             onnx = policy
-            scale_of = {a["name"]: a["scale"] for a in trained["action"]}
-            scales = B.PolicyScales(scale_of["foot_offset"], scale_of["current"])
+            scales = trained_policy_scales(trained)
         results["policy"] = str(policy) if policy is not None else "random (random_policy_onnx)"
         for name, cf in (("bundle rate", base), ("1 kHz", fast)):
             for with_policy in (False, True):
@@ -377,12 +380,12 @@ def main(argv: list[str] | None = None) -> int:
         hardware = tuple(h for h in args.hardware.split(",") if h)
         if not hardware or set(hardware) - {"mujoco", "udp"}:
             parser.error(f"--hardware {args.hardware!r}; allowed: mujoco, udp")
+        from hexapod_mjx.cli import nonnegative_float_arg
+
         try:
-            spins = tuple(float(v) for v in args.spin_us.split(","))
-        except ValueError:
-            spins = ()
-        if not spins or not all(np.isfinite(v) and v >= 0 for v in spins):
-            parser.error(f"--spin-us {args.spin_us!r}: comma-separated microseconds >= 0")
+            spins = tuple(nonnegative_float_arg(v) for v in args.spin_us.split(","))
+        except argparse.ArgumentTypeError as e:
+            parser.error(f"--spin-us {args.spin_us!r}: comma-separated microseconds; {e}")
         results = tick_benchmark(
             args.seconds or 6.0, backends, args.cpu, hardware, args.priority, spins, args.policy
         )

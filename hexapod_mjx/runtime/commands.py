@@ -75,6 +75,14 @@ def policy_training_metadata(policy_onnx: str) -> dict | None:
     return doc
 
 
+def trained_policy_scales(trained: dict):
+    """The `bundle.PolicyScales` of a policy's training metadata (`policy_training_metadata`)."""
+    from hexapod_mjx.runtime import bundle
+
+    scale_of = {a["name"]: a["scale"] for a in trained["action"]}
+    return bundle.PolicyScales(scale_of["foot_offset"], scale_of["current"])
+
+
 def run_export(args: argparse.Namespace) -> int:
     """Writes the bundle and prints its manifest.
 
@@ -96,8 +104,7 @@ def run_export(args: argparse.Namespace) -> int:
         controller = default_controller_file()
     scales = None
     if trained is not None:
-        scale_of = {a["name"]: a["scale"] for a in trained["action"]}
-        scales = bundle.PolicyScales(scale_of["foot_offset"], scale_of["current"])
+        scales = trained_policy_scales(trained)
     elif args.policy:
         from hexapod_mjx.envs.task import TaskParams  # the scales the residual task trains with
 
