@@ -103,12 +103,15 @@ def residual_from_action(action: Any, foot_offset_scale: Any, current_scale: Any
     )
 
 
-def policy_action(raw: Any, xp: Any = np) -> tuple[Any, Any]:
-    """A policy's raw output as the action applied: clipped to [-1, 1], and NaN where it is not
-    finite (a broken policy then reaches the runtime's safety supervisor as a non-finite command,
-    not as a bounded one); with whether it asked for more than [-1, 1]."""
+def policy_action(raw: Any, residual_gain: Any = 1.0, xp: Any = np) -> tuple[Any, Any]:
+    """A policy's raw output as the action applied: clipped to [-1, 1] and scaled by
+    `residual_gain` (in (0, 1]: the share of the trained residual a deployment applies, the
+    policy metadata's ``residual_gain``; 1 during training), and NaN where it is not finite (a
+    broken policy then reaches the runtime's safety supervisor as a non-finite command, not as a
+    bounded one); with whether it asked for more than [-1, 1]. The scaled action is also the
+    ``last_action`` the policy sees next tick, as the training env records the action it applied."""
     clipped = xp.any(xp.abs(raw) > 1.0)
-    return xp.where(xp.isfinite(raw), xp.clip(raw, -1.0, 1.0), xp.nan), clipped
+    return xp.where(xp.isfinite(raw), residual_gain * xp.clip(raw, -1.0, 1.0), xp.nan), clipped
 
 
 def policy_correction(
@@ -129,6 +132,7 @@ def policy_correction(
     fade: Any,
     foot_offset_scale: Any,
     current_scale: Any,
+    residual_gain: Any,
     xp: Any = np,
 ) -> tuple[Residual, Any, Any]:
     """One tick of a residual policy on one robot's readings: (residual, action, clipped).
@@ -136,8 +140,8 @@ def policy_correction(
     The policy (observation -> raw action) sees `sensed_observation` of the encoder angles
     relative to the home pose and their finite-difference rates against the previous tick's
     readings (over `dt`), gyro, roll/pitch, the gait phase, the `command` (vx, vy, yaw rate) and its
-    last action. Its `policy_action` is weighted by `fade` (the runtime's fade-in; 1 elsewhere)
-    and scaled by `residual_from_action`.
+    last action. Its `policy_action` (scaled by `residual_gain`) is weighted by `fade` (the
+    runtime's fade-in; 1 elsewhere) and scaled by `residual_from_action`.
     """
     observation = sensed_observation(
         gyro=gyro,
@@ -151,5 +155,5 @@ def policy_correction(
         last_action=last_action,
         xp=xp,
     )
-    action, clipped = policy_action(policy(observation), xp)
+    action, clipped = policy_action(policy(observation), residual_gain, xp)
     return residual_from_action(fade * action, foot_offset_scale, current_scale), action, clipped

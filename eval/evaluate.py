@@ -136,6 +136,7 @@ def residual_policy(
     import pathlib
     from importlib import resources
 
+    from hexapod_mjx.runtime.bundle import check_policy_scales, policy_scales_of
     from hexapod_mjx.runtime.policy import load_ops
 
     if path is None:
@@ -145,10 +146,11 @@ def residual_policy(
     else:
         meta = pathlib.Path(path)
     doc = json.loads(meta.read_text(encoding="utf-8"))
-    scale = {a["name"]: a["scale"] for a in doc["action"]}
+    scales = policy_scales_of(doc)
+    check_policy_scales(scales, str(meta))
     ops = load_ops(meta.with_suffix(".npz"))
     base = config.parse_controller_document(doc["base_controller"], f"{meta}: base_controller")
-    return base, walk.ResidualPolicy(ops, scale["foot_offset"], scale["current"]), doc
+    return base, walk.ResidualPolicy(ops, *scales), doc
 
 
 def _runtime_controller_file() -> config.ControllerFile:

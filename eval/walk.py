@@ -58,11 +58,13 @@ class WalkSeries(NamedTuple):
 
 class ResidualPolicy(NamedTuple):
     """A trained residual policy in the loop: its operation chain (`runtime.policy`, the exported
-    ONNX graph with the normalizer) and the action scales it was trained with (m, A)."""
+    ONNX graph with the normalizer), the action scales it was trained with (m, A) and the share
+    of its residual applied (`residual.policy_action`; the metadata's ``residual_gain``)."""
 
     ops: list
     foot_offset_scale: float
     current_scale: float
+    residual_gain: float = 1.0
 
 
 def zero_policy(policy: ResidualPolicy) -> ResidualPolicy:
@@ -103,7 +105,8 @@ def policy_step(
     angles relative to the `home` (joint, motor) pose, their finite-difference rates against the
     last tick's readings, gyro, roll and pitch, the gait `phase`, the `command` (vx, vy, yaw rate)
     and its last action; `memory` = (last joint, last motor readings, last action). Its action
-    (float32, as trained) is clipped to [-1, 1] and scaled by `residual.residual_from_action`:
+    (float32, as trained) is clipped to [-1, 1], scaled by the policy's ``residual_gain`` and by
+    `residual.residual_from_action`:
     `residual.policy_correction`, as the runtime does.
     """
     from hexapod_mjx.runtime.policy import apply_ops
@@ -126,6 +129,7 @@ def policy_step(
         fade=1.0,
         foot_offset_scale=policy.foot_offset_scale,
         current_scale=policy.current_scale,
+        residual_gain=policy.residual_gain,
         xp=xp,
     )
     return correction, (joint, motor, action)
@@ -255,7 +259,7 @@ def closed_loop_scan(
         kinds = tuple(
             (op.kind, None if op.constant is None else np.shape(op.constant), op.alpha) for op in policy.ops
         )
-        structure = (kinds, policy.foot_offset_scale, policy.current_scale)
+        structure = (kinds, policy.foot_offset_scale, policy.current_scale, policy.residual_gain)
     # the standing pose only sets the model's home keyframe, which stepping does not read
     model = dataclasses.replace(sim.params, pose=PoseParams())
     key = (model, jnp.dtype(sim.dtype).name, static, structure, force is None)

@@ -78,6 +78,11 @@ def nonnegative_float_arg(text: str) -> float:
     return _float_arg(text, lambda v: v >= 0, ">= 0")
 
 
+def unit_fraction_arg(text: str) -> float:
+    """Parses a finite number in (0, 1]."""
+    return _float_arg(text, lambda v: 0 < v <= 1, "in (0, 1]")
+
+
 # --- info ----------------------------------------------------------------------------------------
 def joint_resonances(params: HexapodParams) -> list[dict[str, float]]:
     """Undamped resonance of each joint of a leg in the air (body welded), other joints locked.

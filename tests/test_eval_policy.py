@@ -49,7 +49,7 @@ def test_apply_ops_equals_the_runtime_policy_and_batches():
 
 def test_policy_step_numpy_equals_jax_and_builds_the_task_observation():
     rng = np.random.default_rng(2)
-    policy = ResidualPolicy(random_ops(3), foot_offset_scale=0.04, current_scale=1.0)
+    policy = ResidualPolicy(random_ops(3), foot_offset_scale=0.04, current_scale=1.0, residual_gain=0.6)
     joint, motor = rng.normal(size=18), rng.normal(size=18)
     gyro, roll_pitch = rng.normal(size=3), rng.normal(size=2) * 0.05
     memory = (
@@ -64,7 +64,7 @@ def test_policy_step_numpy_equals_jax_and_builds_the_task_observation():
     res_jax, mem_jax = jax.jit(lambda *a: policy_step(policy, *a, jnp))(*args)
     np.testing.assert_allclose(np.asarray(res_jax.foot_offset), res_np.foot_offset, atol=1e-5)
     np.testing.assert_allclose(np.asarray(res_jax.current), res_np.current, atol=1e-5)
-    # the action is the chain on the residual task's observation, clipped and scaled
+    # the action is the chain on the residual task's observation, clipped, times the gain, scaled
     obs = residual.sensed_observation(
         gyro=gyro,
         roll_pitch=roll_pitch,
@@ -76,7 +76,7 @@ def test_policy_step_numpy_equals_jax_and_builds_the_task_observation():
         command=command,
         last_action=memory[2],
     )
-    action = np.clip(apply_ops(policy.ops, obs.astype(np.float32), np), -1, 1)
+    action = 0.6 * np.clip(apply_ops(policy.ops, obs.astype(np.float32), np), -1, 1)
     np.testing.assert_allclose(mem_np[2], action, atol=1e-6)
     np.testing.assert_allclose(res_np.current, 1.0 * action[18:], atol=1e-6)
     np.testing.assert_allclose(res_np.foot_offset, 0.04 * action[:18].reshape(6, 3), atol=1e-6)

@@ -16,6 +16,7 @@ import torch
 from tensordict import TensorDict
 
 from hexapod_mjx.controllers import config
+from hexapod_mjx.runtime import bundle
 from hexapod_mjx.training import residual_export, residual_train
 from hexapod_mjx.training.residual_config import TrainConfig
 from hexapod_mjx.training.residual_policy import ResidualActor
@@ -105,7 +106,7 @@ def test_export_onnx_equals_torch_on_recorded_observations(env, tmp_path):
     head = [m for m in trainer.runner.alg.actor.mlp if isinstance(m, torch.nn.Linear)][-1]
     with torch.no_grad():
         head.weight.add_(0.05 * torch.randn_like(head.weight))
-    onnx_path = residual_export.export_policy(trainer, tmp_path / "export")
+    onnx_path = residual_export.export_policy(trainer, tmp_path / "export", residual_gain=0.8)
     recorded = np.load(tmp_path / "export" / residual_export.RECORDED)
     obs, torch_actions = recorded["observations"], recorded["actions"]
     assert obs.shape == (CFG.num_envs, 118) and np.abs(torch_actions).max() > 1e-3
@@ -117,6 +118,7 @@ def test_export_onnx_equals_torch_on_recorded_observations(env, tmp_path):
     task = residual_train.task_params(CFG)
     assert doc["observation_size"] == 118 and doc["action_size"] == 36
     assert [a["scale"] for a in doc["action"]] == [task.foot_offset_scale, task.current_scale]
+    assert bundle.policy_scales_of(doc) == (task.foot_offset_scale, task.current_scale, 0.8)
     assert doc["control_dt"] == 0.004 and len(doc["joint_order"]) == len(doc["motor_order"]) == 18
     assert doc["export_check"]["max_abs_error"] <= residual_export.EXPORT_TOLERANCE
     assert config.parse_controller_document(doc["base_controller"]).controller == trainer.base.controller
@@ -252,3 +254,18 @@ def test_push_scale_is_checked(env):
     env.push_scale = np.linspace(0.0, 1.0, env.num_envs)  # one per robot, read back as given
     np.testing.assert_array_equal(env.push_scale, np.linspace(0.0, 1.0, env.num_envs))
     env.push_scale = 1.0
+
+
+def test_the_heldout_comparison_applies_the_actor_as_the_runtime_does():
+    """`residual_eval.deployed` (torch) gives the runtime's `residual.policy_action` (NumPy) of
+    the same outputs: clipped, times the gain, NaN kept."""
+    from hexapod_mjx.controllers import residual
+    from hexapod_mjx.training import residual_eval
+
+    raw = torch.tensor([[-2.0, -0.5, 0.0, 0.25, 1.0, 3.0, float("nan"), float("inf")]], dtype=torch.float64)
+    actions = residual_eval.deployed(lambda obs: obs["state"], 0.5)(
+        TensorDict({"state": raw}, batch_size=[1])
+    )
+    expected, _ = residual.policy_action(raw.numpy(), 0.5)
+    np.testing.assert_array_equal(actions.numpy(), expected)
+    assert expected[0, 0] == -0.5 and expected[0, 3] == 0.125 and np.isnan(expected[0, -2:]).all()

@@ -149,3 +149,23 @@ def test_the_shipped_policy_brings_its_training_metadata(tmp_path):
     (tmp_path / "policy.json").write_text(json.dumps({"format": "other"}))
     with pytest.raises(ValueError, match="not a residual policy metadata file"):
         policy_training_metadata(str(alone))
+
+
+def test_cli_export_takes_the_policy_gain_from_its_metadata_or_the_option(tmp_path, capsys):
+    """The bundle of the shipped policy carries its metadata's scales and ``residual_gain``;
+    ``--residual-gain`` overrides the gain, and a gain outside (0, 1] is refused by argparse."""
+    shipped = pathlib.Path(__file__).parent.parent / "checkpoints" / "residual_policy.onnx"
+    trained = B.policy_scales_of(json.loads(shipped.with_suffix(".json").read_text()))
+    common = ["export", "--policy", str(shipped), "--no-native-tick", "--out"]
+    assert main([*common, str(tmp_path / "as_shipped")]) == 0
+    assert B.load_bundle(tmp_path / "as_shipped").policy_scales == trained
+    assert main([*common, str(tmp_path / "third"), "--residual-gain", "0.3"]) == 0
+    assert B.load_bundle(tmp_path / "third").policy_scales == trained._replace(gain=0.3)
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as refused:
+        main([*common, str(tmp_path / "bad"), "--residual-gain", "1.5"])
+    assert refused.value.code == 2 and "--residual-gain: '1.5': must be a finite number in (0, 1]" in (
+        capsys.readouterr().err
+    )
+    assert main(["export", "--out", str(tmp_path / "none"), "--residual-gain", "0.5"]) == 2
+    assert "--residual-gain needs --policy" in capsys.readouterr().err

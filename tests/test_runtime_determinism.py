@@ -53,7 +53,7 @@ def recorded_with_policy(tmp_path_factory) -> tuple[pathlib.Path, pathlib.Path]:
 
     root = tmp_path_factory.mktemp("runtime_policy")
     onnx = random_policy_onnx(root / "policy.onnx", hidden=(32,))
-    scales = B.PolicyScales(0.02, 0.3)
+    scales = B.PolicyScales(0.02, 0.3, gain=0.7)
     path = B.export_bundle(
         root / "bundle", config.thesis_controller(), policy_onnx=onnx, policy_scales=scales
     )
@@ -144,7 +144,11 @@ def test_numpy_runtime_equals_the_jax_controller_in_float64(recording, request):
     @jax.jit
     def run(meas, command, action):
         def body(state, x):
-            correction = None if scales is None else residual.residual_from_action(x[2], *scales)
+            correction = (  # the recorded action is the applied one (residual gain included)
+                None
+                if scales is None
+                else residual.residual_from_action(x[2], scales.foot_offset, scales.current)
+            )
             state, current, _ = walking.walking_step(
                 state, walking.Measurements(*x[0]), gait.GaitCommand(*x[1]), ctrl, jnp, correction
             )

@@ -96,17 +96,108 @@ def test_policy_is_faded_in_while_walking_and_replays_bit_identically(policy_bun
     assert np.array_equal(replay.commands[: replay.written], rec["command"])
 
 
-def test_a_bad_action_scale_is_refused_naming_it(policy_bundle, tmp_path):
+def _with_policy_edit(bundle, tmp_path, edit):
+    """A copy of `bundle` whose interface's policy part `edit` changed, the manifest's hash
+    updated (so only the value check can refuse it)."""
     import json
     import shutil
 
     path = tmp_path / "b"
-    shutil.copytree(policy_bundle.path, path)
+    shutil.copytree(bundle.path, path)
     doc = json.loads((path / B.INTERFACE).read_text())
-    doc["policy"]["action"][1]["scale"] = -0.3
+    edit(doc["policy"])
     (path / B.INTERFACE).write_text(json.dumps(doc))
     manifest = json.loads((path / B.MANIFEST).read_text())
     manifest["files"][B.INTERFACE] = B.sha256(path / B.INTERFACE)
     (path / B.MANIFEST).write_text(json.dumps(manifest))
+    return path
+
+
+def test_a_bad_action_scale_is_refused_naming_it(policy_bundle, tmp_path):
+    path = _with_policy_edit(policy_bundle, tmp_path, lambda p: p["action"][1].update(scale=-0.3))
     with pytest.raises(ValueError, match="policy action 'current' scale = -0.3; allowed range: >= 0"):
         B.load_bundle(path)
+
+
+def test_residual_gain_scales_the_action_applied_and_fed_back():
+    """`residual.policy_correction` at gain g: the action (also the next tick's ``last_action``)
+    and both residual channels are g times those at gain 1, and a non-finite output stays NaN."""
+    rng = np.random.default_rng(4)
+    raw = np.r_[rng.uniform(-1.5, 1.5, ACT - 1), np.nan]
+    readings = dict(
+        joint=rng.normal(size=18),
+        motor=rng.normal(size=18),
+        gyro=rng.normal(size=3),
+        roll_pitch=rng.normal(size=2),
+        previous_joint=rng.normal(size=18),
+        previous_motor=rng.normal(size=18),
+        home_joint=np.zeros(18),
+        home_motor=np.zeros(18),
+        dt=0.002,
+        gait_phase=0.3,
+        command=np.array([0.1, 0.0, 0.0]),
+        last_action=np.zeros(ACT),
+        fade=1.0,
+        foot_offset_scale=SCALES.foot_offset,
+        current_scale=SCALES.current,
+    )
+    full, action_1, clipped_1 = residual.policy_correction(lambda obs: raw, residual_gain=1.0, **readings)
+    part, action_g, clipped_g = residual.policy_correction(lambda obs: raw, residual_gain=0.6, **readings)
+    assert clipped_1 and clipped_g
+    assert np.isnan(action_g[-1]) and np.isnan(part.current[-1])
+    assert np.array_equal(action_1[:-1], np.clip(raw[:-1], -1, 1))
+    np.testing.assert_allclose(action_g[:-1], 0.6 * action_1[:-1], rtol=1e-15)
+    np.testing.assert_allclose(part.foot_offset, 0.6 * full.foot_offset, rtol=1e-15)
+    np.testing.assert_allclose(part.current[:-1], 0.6 * full.current[:-1], rtol=1e-15)
+
+
+def test_the_bundle_carries_the_residual_gain_to_the_runtime(onnx_policy, policy_bundle, tmp_path):
+    """A bundle exported at gain 0.6, on the readings of a gain-1 run (replayed), applies 0.6
+    times its first walking action; the gain is read back from the interface."""
+    gained = B.load_bundle(
+        B.export_bundle(
+            tmp_path / "g",
+            config.thesis_controller(),
+            policy_onnx=onnx_policy,
+            policy_scales=SCALES._replace(gain=0.6),
+        )
+    )
+    assert gained.policy_scales.gain == 0.6 and gained.interface["policy"]["residual_gain"] == 0.6
+    assert policy_bundle.policy_scales.gain == 1.0
+    controller = RuntimeController(policy_bundle)
+    hardware = MujocoHardware(controller.robot, seed=6)
+    hardware.open()
+    log = TickLog(tmp_path / "run.log", {})
+    run_loop(hardware, controller, 520, paced=False, log=log)
+    log.close()
+    _, rec = read_log(tmp_path / "run.log")
+    first = int(np.argmax(np.abs(rec["action"]).max(axis=1) > 0))
+    assert first > 0 and rec["stage"][first] == Stage.WALK
+    replay = ReplayHardware(tmp_path / "run.log")
+    replay.open()
+    log = TickLog(tmp_path / "gained.log", {})
+    run_loop(replay, RuntimeController(gained), first + 1, paced=False, log=log)
+    log.close()
+    _, again = read_log(tmp_path / "gained.log")
+    assert not again["action"][first - 1].any()
+    np.testing.assert_allclose(again["action"][first], 0.6 * rec["action"][first], rtol=1e-12, atol=0)
+
+
+@pytest.mark.parametrize(
+    "gain, message",
+    [
+        (0.0, r"'residual_gain' = 0.0; allowed range: \(0, 1\]"),
+        (1.5, r"'residual_gain' = 1.5; allowed range: \(0, 1\]"),
+        ("half", r"'residual_gain' = 'half'; allowed range"),
+        (None, "missing field 'residual_gain'"),
+    ],
+)
+def test_a_bad_residual_gain_is_refused_naming_it(policy_bundle, tmp_path, gain, message):
+    def edit(policy):
+        if gain is None:
+            del policy["residual_gain"]
+        else:
+            policy["residual_gain"] = gain
+
+    with pytest.raises(ValueError, match=message):
+        B.load_bundle(_with_policy_edit(policy_bundle, tmp_path, edit))

@@ -51,7 +51,7 @@ def _bundle(root: pathlib.Path, with_policy: bool, native_tick: bool = False) ->
 
     policy = dict(
         policy_onnx=random_policy_onnx(root / "policy.onnx", hidden=(64, 64)),
-        policy_scales=B.PolicyScales(0.02, 0.3),
+        policy_scales=B.PolicyScales(0.02, 0.3, gain=0.7),
     )
     cf = config.thesis_controller()
     path = B.export_bundle(root / "bundle", cf, native_tick=native_tick, **(policy if with_policy else {}))

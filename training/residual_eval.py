@@ -3,7 +3,8 @@ learning" asks to show), on the training env's step program.
 
 `compare(env, actor)` runs the same held-out robots (reset keys from `HELDOUT_SEED`, a stream
 training never draws: training resets from its own seed's keys) twice, once with the policy's
-deterministic actions and once with zero actions (the base controller exactly), in two scenarios:
+deterministic actions (as deployed, at a residual gain: `deployed`) and once with zero actions
+(the base controller exactly), in two scenarios:
 
 * ``push``: pushes at full strength (``push_scale`` 1: magnitudes uniform up to the task's
   ``push_force``, every ``push_interval``), randomized physics, random commands: the fraction of
@@ -95,16 +96,27 @@ def rollout(
     }
 
 
+def deployed(
+    actor: Callable[[TensorDict], torch.Tensor], residual_gain: float
+) -> Callable[[TensorDict], torch.Tensor]:
+    """`actor` as a deployment applies it: `residual.policy_action` (clipped, times
+    `residual_gain`), the function the runtime and the evaluation's rollouts call."""
+    return lambda obs: residual.policy_action(actor(obs), residual_gain, torch)[0]
+
+
 def compare(
     env: RslRlVecEnv,
     actor: Callable[[TensorDict], torch.Tensor],
     seconds: float = 12.0,
     seed: int = HELDOUT_SEED,
     log: Callable[[str], None] = lambda _: None,
+    residual_gain: float = 1.0,
 ) -> dict[str, Any]:
     """{scenario: {"residual": metrics, "base": metrics, "change": relative change}} for the
-    ``push`` and ``flat`` scenarios (see the module docstring)."""
-    out: dict[str, Any] = {}
+    ``push`` and ``flat`` scenarios (see the module docstring), with the actor's actions as
+    deployed at `residual_gain` (`deployed`); ``residual_gain`` is recorded."""
+    actor = deployed(actor, residual_gain)
+    out: dict[str, Any] = {"residual_gain": residual_gain}
     for scenario, push_scale in (("push", 1.0), ("flat", 0.0)):
         row = {}
         for name, policy in (("residual", actor), ("base", None)):

@@ -5,9 +5,9 @@
     policy.onnx              rsl-rl's exporter: observation normalizer baked in, deterministic
                              mean (no sampling), the bounded tanh head of `residual_policy`
     policy.json              observation layout (names, sizes, units), action layout with scales
-                             and bounds, control dt, joint and motor order, the base controller
-                             (a full controller document), the task's scales, training summary,
-                             versions, sha256 of policy.onnx
+                             and bounds, the residual gain deployments apply, control dt, joint
+                             and motor order, the base controller (a full controller document),
+                             the task's scales, training summary, versions, sha256 of policy.onnx
     policy.npz               the same graph as plain operations and weights (`runtime.policy`,
                              NumPy only: what the evaluation and the runtime read)
     recorded_observations.npz  observations from the training batch and the torch policy's
@@ -59,8 +59,11 @@ def torch_actions(trainer: Trainer, observations: np.ndarray) -> np.ndarray:
         return actor(obs).numpy().astype(np.float64)
 
 
-def metadata(trainer: Trainer, onnx_path: Path, input_name: str, output_name: str) -> dict[str, Any]:
-    """The policy's metadata document (see the module docstring)."""
+def metadata(
+    trainer: Trainer, onnx_path: Path, input_name: str, output_name: str, residual_gain: float = 1.0
+) -> dict[str, Any]:
+    """The policy's metadata document (see the module docstring); `residual_gain`: the share of
+    the residual a deployment applies (`residual.policy_action`)."""
     task = task_params(trainer.cfg)
     base = trainer.base
     history = trainer.history[-1] if trainer.history else {}
@@ -68,7 +71,9 @@ def metadata(trainer: Trainer, onnx_path: Path, input_name: str, output_name: st
         "format": FORMAT,
         "schema": SCHEMA,
         **bundle.policy_interface(
-            input_name, output_name, bundle.PolicyScales(task.foot_offset_scale, task.current_scale)
+            input_name,
+            output_name,
+            bundle.PolicyScales(task.foot_offset_scale, task.current_scale, residual_gain),
         ),
         "observation_units": dict(residual.OBSERVATION_UNITS),
         "observation_normalization": "baked into the ONNX graph (rsl-rl EmpiricalNormalization)",
@@ -92,7 +97,12 @@ def metadata(trainer: Trainer, onnx_path: Path, input_name: str, output_name: st
     }
 
 
-def export_policy(trainer: Trainer, out_dir: str | Path, observations: np.ndarray | None = None) -> Path:
+def export_policy(
+    trainer: Trainer,
+    out_dir: str | Path,
+    observations: np.ndarray | None = None,
+    residual_gain: float = 1.0,
+) -> Path:
     """Writes the artifact into `out_dir` (created) and checks ONNX against torch; returns the
     ONNX path.
 
@@ -101,11 +111,14 @@ def export_policy(trainer: Trainer, out_dir: str | Path, observations: np.ndarra
       out_dir: target directory.
       observations: (n, 118) recorded observations for the check (default: the training batch's
         current observations).
+      residual_gain: the metadata's ``residual_gain`` in (0, 1] (the recorded actions and the
+        check are the policy's own, before the gain).
 
     Raises:
       ValueError: when the exported graph's actions differ from torch's by more than
         `EXPORT_TOLERANCE` (the export is then not trusted; the files stay for inspection).
     """
+    bundle.check_policy_scales(bundle.PolicyScales(0.0, 0.0, residual_gain), "export")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if observations is None:
@@ -122,7 +135,7 @@ def export_policy(trainer: Trainer, out_dir: str | Path, observations: np.ndarra
     exported = np.stack([numpy_policy(o.astype(np.float64)).copy() for o in observations])
     error = float(np.max(np.abs(exported - expected)))
     np.savez(out / RECORDED, observations=observations, actions=expected.astype(np.float32))
-    doc = metadata(trainer, onnx_path, input_name, output_name)
+    doc = metadata(trainer, onnx_path, input_name, output_name, residual_gain)
     doc["export_check"] = {"observations": len(observations), "max_abs_error": error}
     (out / METADATA).write_text(json.dumps(doc, indent=2) + "\n")
     if not error <= EXPORT_TOLERANCE:

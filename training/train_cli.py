@@ -3,6 +3,8 @@ held-out comparison against the base alone.
 
     hexapod train --budget-minutes 60 --seed 0            (checkpoints/residual-s0)
     hexapod train --resume checkpoints/residual-s0 --budget-minutes 90   (continue; 90 in total)
+    hexapod train --resume checkpoints/residual-s0 --max-iterations N --residual-gain 0.5
+        (N: the run's iterations: no training, the export and the comparison at half gain)
 
 At the end the policy is exported (``<run-dir>/export``: policy.onnx, policy.json,
 recorded_observations.npz; `residual_export`) and compared with the base controller on
@@ -28,7 +30,7 @@ DEFAULT_JAX_CACHE = os.path.join(os.path.expanduser("~"), ".cache", "hexapod-mjx
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``hexapod train``."""
-    from hexapod_mjx.cli import positive_float_arg
+    from hexapod_mjx.cli import positive_float_arg, unit_fraction_arg
 
     parser.add_argument("--budget-minutes", type=positive_float_arg, default=60.0, metavar="M")
     parser.add_argument("--seed", type=int, default=0)
@@ -41,6 +43,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--resume", metavar="DIR", help="continue the run checkpointed in DIR")
     parser.add_argument("--eval-seconds", type=positive_float_arg, default=12.0, metavar="S")
     parser.add_argument("--no-eval", action="store_true", help="skip the held-out comparison")
+    parser.add_argument(
+        "--residual-gain",
+        type=unit_fraction_arg,
+        default=1.0,
+        metavar="G",
+        help="share of the residual a deployment applies, in (0, 1]: written to the exported "
+        "metadata and used by the held-out comparison (default 1: as trained)",
+    )
     parser.add_argument("--jax-cache", default=DEFAULT_JAX_CACHE, metavar="DIR", help="'' to disable")
     parser.add_argument(
         "--set",
@@ -155,7 +165,7 @@ def run(args: argparse.Namespace) -> int:
 
         print(f"[train] {run_dir}: building the env and compiling ...", file=sys.stderr, flush=True)
         trainer = residual_train.run(config, run_dir, resume=bool(args.resume), progress=progress)
-        onnx = residual_export.export_policy(trainer, run_dir / "export")
+        onnx = residual_export.export_policy(trainer, run_dir / "export", residual_gain=args.residual_gain)
         if trainer.history:
             from hexapod_mjx.eval.plots import plot_learning_curve
 
@@ -172,7 +182,11 @@ def run(args: argparse.Namespace) -> int:
             print("[train] held-out comparison with the base controller ...", file=sys.stderr, flush=True)
             actor = trainer.runner.alg.actor.eval()
             summary["heldout"] = residual_eval.compare(
-                trainer.env, actor, args.eval_seconds, log=lambda s: print(f"[train] {s}", file=sys.stderr)
+                trainer.env,
+                actor,
+                args.eval_seconds,
+                log=lambda s: print(f"[train] {s}", file=sys.stderr),
+                residual_gain=args.residual_gain,
             )
     text = json.dumps(summary, indent=2) + "\n"
     (run_dir / "summary.json").write_text(text)

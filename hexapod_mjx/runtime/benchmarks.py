@@ -199,7 +199,6 @@ def tick_benchmark(
     from hexapod_mjx.runtime.commands import (
         default_controller_file,
         policy_training_metadata,
-        trained_policy_scales,
     )
 
     sim_cpu = None
@@ -230,7 +229,7 @@ def tick_benchmark(
             if trained is None:
                 raise ValueError(f"tick benchmark: {policy} has no hexapod train metadata beside it")
             onnx = policy
-            scales = trained_policy_scales(trained)
+            scales = B.policy_scales_of(trained)
         results["policy"] = str(policy) if policy is not None else "random (random_policy_onnx)"
         for name, cf in (("bundle rate", base), ("1 kHz", fast)):
             for with_policy in (False, True):

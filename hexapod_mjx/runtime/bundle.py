@@ -48,7 +48,7 @@ from hexapod_mjx.runtime.native_tick import parameters_sha256
 from hexapod_mjx.runtime.safety import SafetyLimits
 
 FORMAT = "hexapod-mjx runtime bundle"
-SCHEMA = 1
+SCHEMA = 2  # 2: the policy's residual_gain
 MANIFEST = "manifest.json"
 CONTROLLER = "controller.json"
 INTERFACE = "interface.json"
@@ -63,6 +63,29 @@ class PolicyScales(NamedTuple):
 
     foot_offset: float  # m per unit action
     current: float  # A per unit action
+    # the share of the trained residual applied, in (0, 1] (`residual.policy_action`): 1 as
+    # trained; less to trade the policy's robustness gain for the base's economy (docs/TRAINING.md)
+    gain: float = 1.0
+
+
+def policy_scales_of(doc: dict[str, Any]) -> PolicyScales:
+    """The `PolicyScales` of a policy description (`policy_interface`'s keys: the bundle's
+    interface or a policy's training metadata); a missing ``residual_gain`` is 1 (metadata
+    written before it existed). Values are returned as found; `check_policy_scales` checks them."""
+    scale_of = {a.get("name"): a.get("scale") for a in doc.get("action", []) if isinstance(a, dict)}
+    return PolicyScales(scale_of.get("foot_offset"), scale_of.get("current"), doc.get("residual_gain", 1.0))
+
+
+def check_policy_scales(scales: PolicyScales, where: str) -> None:
+    """Raises ValueError naming the field unless the scales are finite numbers >= 0 and the gain
+    is in (0, 1]."""
+    for name, value in scales._asdict().items():
+        number = not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
+        if name == "gain":
+            if not number or not 0.0 < value <= 1.0:
+                raise ValueError(f"{where}: policy 'residual_gain' = {value!r}; allowed range: (0, 1]")
+        elif not number or value < 0:
+            raise ValueError(f"{where}: policy action {name!r} scale = {value!r}; allowed range: >= 0")
 
 
 class Bundle(NamedTuple):
@@ -150,6 +173,7 @@ def policy_interface(input_name: str, output_name: str, scales: PolicyScales) ->
             {"name": n, "size": s, "unit": u, "scale": scale_of[n]} for n, s, u in residual.ACTION_LAYOUT
         ],
         "action_size": sum(s for _, s, _ in residual.ACTION_LAYOUT),
+        "residual_gain": scales.gain,
     }
 
 
@@ -173,10 +197,7 @@ def tick_source(path: pathlib.Path) -> str:
     controller = parse_controller_document(_read_json(path / CONTROLLER), f"export: {CONTROLLER}")
     interface = _read_json(path / INTERFACE)
     ops = policy_ops.load_ops(path / POLICY_OPS) if (path / POLICY_OPS).is_file() else None
-    scales = None
-    if interface["policy"] is not None:
-        scale_of = {a["name"]: a["scale"] for a in interface["policy"]["action"]}
-        scales = PolicyScales(scale_of["foot_offset"], scale_of["current"])
+    scales = None if interface["policy"] is None else policy_scales_of(interface["policy"])
     params = xla_tick.TickParameters.of(
         controller.controller,
         np.asarray(controller.command.velocity, dtype=float),
@@ -222,6 +243,7 @@ def export_bundle(
     if policy_onnx is not None:
         if policy_scales is None:
             raise ValueError("export: policy_scales are required with a policy")
+        check_policy_scales(policy_scales, "export")
         ops, input_name, output_name, n_in, n_out = policy_ops.ops_from_onnx(policy_onnx)
         policy_doc = policy_interface(input_name, output_name, policy_scales)
         if (n_in, n_out) != (policy_doc["observation_size"], policy_doc["action_size"]):
@@ -331,16 +353,8 @@ def load_bundle(path: str | os.PathLike) -> Bundle:
     if policy_doc is not None:
         if not isinstance(policy_doc, dict) or not isinstance(policy_doc.get("action"), list):
             raise ValueError(f"{where}: 'policy' must be null or a policy description")
-        scale_of = {a.get("name"): a.get("scale") for a in policy_doc["action"] if isinstance(a, dict)}
-        scales = PolicyScales(scale_of.get("foot_offset"), scale_of.get("current"))
-        for name, value in scales._asdict().items():
-            if (
-                isinstance(value, bool)
-                or not isinstance(value, (int, float))
-                or not math.isfinite(value)
-                or value < 0
-            ):
-                raise ValueError(f"{where}: policy action {name!r} scale = {value!r}; allowed range: >= 0")
+        scales = policy_scales_of(policy_doc)
+        check_policy_scales(scales, where)
         expected_policy = policy_interface(
             str(policy_doc.get("onnx_input")), str(policy_doc.get("onnx_output")), scales
         )

@@ -36,6 +36,8 @@ def _fraction(text: str) -> float:
 # --- export --------------------------------------------------------------------------------------
 def add_export_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``hexapod export``."""
+    from hexapod_mjx.cli import unit_fraction_arg  # here: hexapod_mjx.cli imports us
+
     parser.add_argument("--out", required=True, metavar="DIR", help="the bundle directory to create")
     parser.add_argument(
         "--params",
@@ -44,6 +46,14 @@ def add_export_arguments(parser: argparse.ArgumentParser) -> None:
         "installed, else the thesis controller)",
     )
     parser.add_argument("--policy", metavar="FILE.onnx", help="residual policy exported by rsl-rl (optional)")
+    parser.add_argument(
+        "--residual-gain",
+        type=unit_fraction_arg,
+        default=None,
+        metavar="G",
+        help="share of the policy's residual to apply, in (0, 1] (default: the policy metadata's "
+        "residual_gain, else 1)",
+    )
     parser.add_argument(
         "--no-native-tick",
         action="store_true",
@@ -75,21 +85,13 @@ def policy_training_metadata(policy_onnx: str) -> dict | None:
     return doc
 
 
-def trained_policy_scales(trained: dict):
-    """The `bundle.PolicyScales` of a policy's training metadata (`policy_training_metadata`)."""
-    from hexapod_mjx.runtime import bundle
-
-    scale_of = {a["name"]: a["scale"] for a in trained["action"]}
-    return bundle.PolicyScales(scale_of["foot_offset"], scale_of["current"])
-
-
 def run_export(args: argparse.Namespace) -> int:
     """Writes the bundle and prints its manifest.
 
     With a policy from ``hexapod train`` (its ``.json`` metadata beside the ONNX file), the action
-    scales and, unless ``--params`` is given, the base controller come from that file, so the
-    bundle runs the policy on the controller it was trained on; other ONNX files get the residual
-    task's default scales."""
+    scales, the residual gain and, unless ``--params`` is given, the base controller come from
+    that file, so the bundle runs the policy on the controller it was trained on; other ONNX files
+    get the residual task's default scales. ``--residual-gain`` overrides the gain."""
     from hexapod_mjx.controllers import config
     from hexapod_mjx.runtime import bundle
 
@@ -104,12 +106,17 @@ def run_export(args: argparse.Namespace) -> int:
         controller = default_controller_file()
     scales = None
     if trained is not None:
-        scales = trained_policy_scales(trained)
+        scales = bundle.policy_scales_of(trained)
     elif args.policy:
         from hexapod_mjx.envs.task import TaskParams  # the scales the residual task trains with
 
         task = TaskParams()
         scales = bundle.PolicyScales(task.foot_offset_scale, task.current_scale)
+    if args.residual_gain is not None:
+        if scales is None:
+            print("hexapod export: --residual-gain needs --policy", file=sys.stderr)
+            return 2
+        scales = scales._replace(gain=args.residual_gain)
     out = bundle.export_bundle(
         args.out,
         controller,

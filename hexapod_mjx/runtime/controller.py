@@ -153,6 +153,7 @@ class RuntimeController:
             fade=residual_fade(time, self.bundle.bringup),
             foot_offset_scale=scales.foot_offset,
             current_scale=scales.current,
+            residual_gain=scales.gain,
         )
         self.action[:], self.action_clipped = action, bool(clipped)
         return correction

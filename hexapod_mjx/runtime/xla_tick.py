@@ -162,6 +162,7 @@ def tick_function(
                 fade=value["residual_fade"][0],
                 foot_offset_scale=scales.foot_offset,
                 current_scale=scales.current,
+                residual_gain=scales.gain,
                 xp=jnp,
             )
         meas = walking.Measurements(
