@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -269,3 +270,26 @@ def test_the_heldout_comparison_applies_the_actor_as_the_runtime_does():
     expected, _ = residual.policy_action(raw.numpy(), 0.5)
     np.testing.assert_array_equal(actions.numpy(), expected)
     assert expected[0, 0] == -0.5 and expected[0, 3] == 0.125 and np.isnan(expected[0, -2:]).all()
+
+
+def test_a_run_of_an_older_version_is_not_resumed_on_todays_defaults(tmp_path, capsys):
+    """Run 1's meta.json predates ``rewards``, ``current_scale``... : resuming it would fill them
+    with today's defaults, so `stored_config` refuses, naming them, and ``hexapod train --resume``
+    exits with status 2 before building anything. A complete stored config comes back equal."""
+    from hexapod_mjx.cli import main
+    from hexapod_mjx.params import to_dict
+
+    shipped = json.loads(
+        (Path(__file__).parent.parent / "checkpoints" / "residual-s0" / residual_train.META).read_text()
+    )
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / residual_train.META).write_text(json.dumps(shipped))
+    missing = "has no current_scale, curriculum_window, rewards, unpushed_fraction"
+    with pytest.raises(ValueError, match=missing):
+        residual_train.stored_config(tmp_path / "old")
+    assert main(["train", "--resume", str(tmp_path / "old"), "--jax-cache", ""]) == 2
+    assert "resuming would train on today's defaults" in capsys.readouterr().err
+    current = dataclasses.replace(CFG, entropy_coef=0.0)
+    (tmp_path / "new").mkdir()
+    (tmp_path / "new" / residual_train.META).write_text(json.dumps({"config": to_dict(current)}))
+    assert residual_train.stored_config(tmp_path / "new") == current

@@ -279,6 +279,24 @@ class Trainer:
         }
 
 
+def stored_config(run_dir: str | Path) -> TrainConfig:
+    """The `TrainConfig` a run in `run_dir` was started with (its meta.json).
+
+    Raises:
+      ValueError: the stored config lacks a field (a run of an older version): resuming would
+        train on today's defaults for it, which that run did not use.
+    """
+    meta_path = Path(run_dir) / META
+    config = json.loads(meta_path.read_text())["config"]
+    missing = sorted({f.name for f in dataclasses.fields(TrainConfig)} - set(config))
+    if missing:
+        raise ValueError(
+            f"{meta_path}: the stored config has no {', '.join(missing)} (written before those "
+            "settings existed); resuming would train on today's defaults for them"
+        )
+    return from_dict(TrainConfig, config)
+
+
 def run(
     cfg: TrainConfig,
     run_dir: str | Path,
@@ -291,14 +309,14 @@ def run(
 
     The budget is the run's total wall clock, construction and compilation included, summed
     over resumed processes. With ``resume`` the run's stored config is used, except
-    ``budget_minutes`` and ``max_iterations``, which come from `cfg` (to extend a run). `env`:
-    an existing batch to reuse (`Trainer`).
+    ``budget_minutes`` and ``max_iterations``, which come from `cfg` (to extend a run); a stored
+    config that lacks a field (a run of an older version) is refused with ValueError. `env`: an
+    existing batch to reuse (`Trainer`).
     """
     run_dir = Path(run_dir)
     meta_path = run_dir / META
     if resume:
-        meta = json.loads(meta_path.read_text())
-        stored = from_dict(TrainConfig, meta["config"])
+        stored = stored_config(run_dir)
         cfg = dataclasses.replace(
             stored, budget_minutes=cfg.budget_minutes, max_iterations=cfg.max_iterations
         )

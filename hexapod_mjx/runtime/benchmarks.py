@@ -17,7 +17,10 @@ another process, pinned to another CPU: the robot across a process boundary, as 
 where the physics no longer runs on the control core between ticks. ``--priority P`` runs each
 loop under SCHED_FIFO at P (the rest of the benchmark stays on the normal scheduler). With the
 xla backend the process runs JAX's CPU computations on the calling thread
-(`xla_tick.prefer_inline_execution`, as ``hexapod run`` does).
+(`xla_tick.prefer_inline_execution`, as ``hexapod run`` does). After each native run (normal
+scheduler), the generated tick alone is timed again on one fixed snapshot of its inputs and
+state, paced the same way (``fixed_tick_us_*``): the same work every tick, so its tail is the
+machine's, the floor under the loop's.
 
 ``sim2sim``: the bundle walks on the `mujoco` backend in-process and over `udp` against
 ``hexapod hw-sim`` in another process, one run per seed, against `eval.walk.walk_rollout` in MJX
@@ -30,6 +33,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import datetime
+import gc
 import importlib.metadata
 import json
 import os
@@ -46,7 +50,7 @@ import numpy as np
 from hexapod_mjx.runtime import bundle as B
 from hexapod_mjx.runtime.bringup import Stage
 from hexapod_mjx.runtime.controller import TICK_BACKENDS, RuntimeController
-from hexapod_mjx.runtime.loop import percentile_us, pin_process, run_loop, summary
+from hexapod_mjx.runtime.loop import percentile_us, pin_process, run_loop, summary, wait_until
 from hexapod_mjx.runtime.mujoco_backend import MujocoHardware
 from hexapod_mjx.runtime.udp_backend import UdpHardware
 
@@ -127,6 +131,37 @@ def _hw_sim(bundle_path: Path | None, cpu: int | None = None, seed: int = 0) -> 
     return server, int(line.rsplit(":", 1)[1])
 
 
+def _fixed_tick_times(
+    controller: RuntimeController, ticks: int, paced: bool, spin_us: float
+) -> dict[str, float]:
+    """The compiled tick alone (`compiled_tick.step`, no Python around it, no physics), run
+    `ticks` times on one fixed snapshot of its inputs and state (the run's last tick), paced as
+    the loop was (absolute deadlines, `loop.wait_until`). The work is the same every tick, so
+    its spread is the machine's (caches, interrupts, the hypervisor), not the controller's."""
+    tick = controller.compiled_tick
+    carry, inputs = tick.carry.copy(), tick.inputs.copy()
+    times = np.zeros(ticks, np.int64)
+    period, spin_ns = int(round(controller.dt * 1e9)), int(round(spin_us * 1e3))
+    gc.collect()
+    gc.disable()
+    try:
+        start = time.monotonic_ns()
+        for k in range(ticks):
+            tick.carry[:], tick.inputs[:] = carry, inputs
+            t0 = time.monotonic_ns()
+            tick.step()
+            times[k] = time.monotonic_ns() - t0
+            if paced:
+                wait_until(start + (k + 1) * period, spin_ns)
+    finally:
+        gc.enable()
+    return {
+        "fixed_tick_us_p50": percentile_us(times, 50),
+        "fixed_tick_us_p99": percentile_us(times, 99),
+        "fixed_tick_us_max": float(times.max() / 1e3),
+    }
+
+
 def _tick_times(
     bundle: B.Bundle,
     seconds: float,
@@ -162,6 +197,9 @@ def _tick_times(
     walk = result.stages[: result.ticks] == Stage.WALK
     compute = result.compute_ns[: result.ticks][walk]
     out = summary(result, controller, paced)
+    fixed = {}
+    if tick_backend == "native" and priority is None and walk.any():
+        fixed = _fixed_tick_times(controller, int(walk.sum()), paced, spin_us if paced else 0.0)
     return {
         "tick_backend": tick_backend,
         "hardware": hardware_name,
@@ -175,6 +213,7 @@ def _tick_times(
         "tick_compute_us_max": float(compute.max() / 1e3) if len(compute) else float("nan"),
         "overruns": out["overruns"],
         "faults": out["faults"],
+        **fixed,
     }
 
 

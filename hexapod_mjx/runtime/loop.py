@@ -125,6 +125,16 @@ def _record_controller(rec: np.ndarray, controller: RuntimeController, current: 
         rec["gait_phase"] = controller.gait_phase
 
 
+def wait_until(deadline_ns: int, spin_ns: int = 0) -> None:
+    """Sleeps until `spin_ns` before the `time.monotonic_ns` deadline, then busy-waits for it
+    (`spin_ns` 0: sleeps the whole way); returns at once when the deadline has passed."""
+    remaining = deadline_ns - spin_ns - time.monotonic_ns()
+    if remaining > 0:
+        time.sleep(remaining * 1e-9)
+    while spin_ns and time.monotonic_ns() < deadline_ns:
+        pass
+
+
 def run_loop(
     hardware: Hardware,
     controller: RuntimeController,
@@ -259,11 +269,7 @@ def run_loop(
                 result.end = "fault"
                 break
             if paced:
-                remaining = deadline - spin_ns - time.monotonic_ns()
-                if remaining > 0:
-                    time.sleep(remaining * 1e-9)
-                while spin_ns and time.monotonic_ns() < deadline:
-                    pass
+                wait_until(deadline, spin_ns)
     finally:
         gc.enable()
         gc.unfreeze()
