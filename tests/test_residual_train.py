@@ -126,18 +126,22 @@ def test_export_onnx_equals_torch_on_recorded_observations(env, tmp_path):
 
 
 class _FakeEnv:
-    """Stands in for RslRlVecEnv: a given fraction of robots falls each step."""
+    """Stands in for RslRlVecEnv: the robots in ``falling`` fall every step; those in
+    ``timing_out`` reach the episode's end (done, but not a fall)."""
 
     def __init__(self, n=10):
         self.num_envs, self.num_actions, self.max_episode_length = n, 36, 100
         self.device, self.cfg, self.push_scale = torch.device("cpu"), {}, 1.0
         self.env = SimpleNamespace(dt=0.004)
         self.episode_length_buf = torch.zeros(n, dtype=torch.long)
-        self.fall_fraction = 0.0
+        self.falling, self.timing_out = [], []
 
     def step(self, actions):
-        log = {"Metrics/terminated": torch.tensor(self.fall_fraction)}
-        return None, None, None, {"log": log}
+        dones = torch.zeros(self.num_envs, dtype=torch.long)
+        time_outs = torch.zeros(self.num_envs, dtype=torch.bool)
+        dones[self.falling + self.timing_out] = 1
+        time_outs[self.timing_out] = True
+        return None, None, dones, {"log": {}, "time_outs": time_outs}
 
 
 def test_push_curriculum_promotes_demotes_and_stays_in_range():
@@ -152,23 +156,27 @@ def test_push_curriculum_promotes_demotes_and_stays_in_range():
     cur = residual_train.PushCurriculum(fake, cfg)
     # the first 3 of 10 robots are never pushed; the others at the level
     np.testing.assert_array_equal(fake.push_scale, [0.0] * 3 + [0.5] * 7)
-    for k in range(10 * 2 * 5):  # no falls: promoted after every 2-iteration window, never above 1
+    # no falls (unpushed robots falling and pushed ones timing out do not count): promoted
+    # after every 2-iteration window, never above 1
+    fake.falling, fake.timing_out = [0, 1], [5, 9]
+    for k in range(10 * 2 * 5):
         cur.step(None)
         assert cur.level == min(1.0, 0.5 + 0.25 * ((k + 1) // 20))
+    assert cur.fall_rate == 0.0
     np.testing.assert_array_equal(fake.push_scale, [0.0] * 3 + [1.0] * 7)
-    # one robot of ten falls every step: 1 fall / (10 robots x 4 ms) = 1500 falls per robot-minute
-    fake.fall_fraction = 0.1
+    # one pushed robot of seven falls every step: 1 fall / (7 robots x 4 ms) per robot-minute
+    fake.falling = [6]
     for k in range(20):
         _, _, _, extras = cur.step(None)
         assert cur.level == (1.0 if k < 19 else 0.75)
-    assert cur.fall_rate == pytest.approx(1500.0)
+    assert cur.fall_rate == pytest.approx(60.0 / (7 * 0.004))
     assert float(extras["log"]["Curriculum/push_scale"]) == 0.75
-    # half a window of falls, half without: 750 per robot-minute, still a demotion
+    # half a window of falls, half without: half that rate, still a demotion
     for k in range(20):
-        fake.fall_fraction = 0.1 if k < 10 else 0.0
+        fake.falling = [6] if k < 10 else []
         cur.step(None)
-    assert cur.level == 0.5 and cur.fall_rate == pytest.approx(750.0)
-    fake.fall_fraction = 0.1
+    assert cur.level == 0.5 and cur.fall_rate == pytest.approx(30.0 / (7 * 0.004))
+    fake.falling = [6]
     for _ in range(10 * 2 * 3):
         cur.step(None)
     assert cur.level == cfg.curriculum_start  # never below the start

@@ -70,8 +70,9 @@ class PushCurriculum:
 
     The first ``unpushed_fraction`` of the robots are never pushed (push scale 0); the others'
     pushes reach ``level`` times ``TrainConfig.push_force``. After ``curriculum_window`` PPO
-    iterations (of ``num_steps_per_env`` steps) at one level, the falls of the whole batch over
-    that window per robot-minute move the level up by ``curriculum_step`` below
+    iterations (of ``num_steps_per_env`` steps) at one level, the falls of the pushed robots over
+    that window per pushed robot-minute (runs 1-4 counted the whole batch, the unpushed robots'
+    rare falls and time included) move the level up by ``curriculum_step`` below
     ``promote_fall_rate`` and down above ``demote_fall_rate``, within [``curriculum_start``, 1],
     and a new window starts. It adds ``Curriculum/push_scale`` and ``Curriculum/fall_rate``
     (the last full window's) to the logged extras. It has what `OnPolicyRunner` uses of a
@@ -85,6 +86,7 @@ class PushCurriculum:
         self.num_envs, self.num_actions = env.num_envs, env.num_actions
         self.max_episode_length, self.device = env.max_episode_length, env.device
         self.pushed = np.arange(self.num_envs) >= round(cfg.unpushed_fraction * self.num_envs)
+        self._pushed = torch.as_tensor(self.pushed)
         self.level = cfg.curriculum_start
         self.steps = 0
         self.falls = 0.0
@@ -104,10 +106,11 @@ class PushCurriculum:
 
     def step(self, actions: torch.Tensor):
         obs, reward, dones, extras = self.env.step(actions)
-        self.falls += float(extras["log"]["Metrics/terminated"]) * self.num_envs
+        fell = dones.bool() & ~extras["time_outs"].bool()
+        self.falls += float((fell & self._pushed).sum())
         self.steps += 1
         if self.steps == self.cfg.num_steps_per_env * self.cfg.curriculum_window:
-            minutes = self.num_envs * self.steps * self.env.env.dt / 60.0
+            minutes = max(1, int(self.pushed.sum())) * self.steps * self.env.env.dt / 60.0
             self.fall_rate = self.falls / minutes
             if self.fall_rate < self.cfg.promote_fall_rate:
                 self.level = min(1.0, self.level + self.cfg.curriculum_step)
