@@ -301,3 +301,21 @@ def test_a_run_of_an_older_version_is_not_resumed_on_todays_defaults(tmp_path, c
     (tmp_path / "new").mkdir()
     (tmp_path / "new" / residual_train.META).write_text(json.dumps({"config": to_dict(current)}))
     assert residual_train.stored_config(tmp_path / "new") == current
+
+
+def test_the_comparison_command_names_what_a_run_lacks(tmp_path, capsys):
+    """``python -m hexapod_mjx.training.residual_eval RUN`` refuses a directory without the
+    checkpoint (the committed run directories hold no model) and a gain outside (0, 1]."""
+    import shutil
+
+    from hexapod_mjx.training import residual_eval
+
+    committed = Path(__file__).parent.parent / "checkpoints" / "residual-r4-s0"
+    run = shutil.copytree(committed, tmp_path / "r4", ignore=lambda d, f: ["state.pt"])
+    assert residual_eval.main([str(run)]) == 2
+    assert "has no state.pt" in capsys.readouterr().err
+    assert residual_eval.main([str(tmp_path / "none")]) == 2
+    assert "has no meta.json, state.pt" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        residual_eval.main([str(run), "--residual-gain", "0"])
+    assert "must be a finite number in (0, 1]" in capsys.readouterr().err

@@ -16,6 +16,10 @@ deterministic actions (as deployed, at a residual gain: `deployed`) and once wit
 
 Only robots still in their first episode count (a robot that fell is reset by the env and
 leaves the statistics), and the first ``settle_seconds`` are skipped.
+
+``python -m hexapod_mjx.training.residual_eval RUN_DIR [--residual-gain G] [--seed S]`` runs the
+comparison on a checkpointed run (its ``model_<it>.pt`` and ``state.pt``, which stay out of git)
+without writing into it: a gain or a reset stream other than the ones ``hexapod train`` used.
 """
 
 from __future__ import annotations
@@ -128,3 +132,68 @@ def compare(
         }
         out[scenario] = row
     return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m hexapod_mjx.training.residual_eval RUN_DIR``: the held-out comparison of a
+    checkpointed ``hexapod train`` run (its latest model, its stored config and batch size) at a
+    residual gain and on a reset stream of one's choice, without writing into the run; prints
+    the JSON."""
+    import argparse
+    import contextlib
+    import json
+    import sys
+    from pathlib import Path
+
+    from hexapod_mjx.cli import positive_float_arg, unit_fraction_arg
+
+    parser = argparse.ArgumentParser(prog="python -m hexapod_mjx.training.residual_eval")
+    parser.add_argument("run_dir", type=Path, help="a hexapod train run (meta.json, state.pt, model_<it>.pt)")
+    parser.add_argument("--residual-gain", type=unit_fraction_arg, default=1.0, metavar="G")
+    parser.add_argument("--seed", type=int, default=HELDOUT_SEED, help=f"reset key stream ({HELDOUT_SEED})")
+    parser.add_argument("--seconds", type=positive_float_arg, default=12.0, metavar="S")
+    parser.add_argument("--json", metavar="FILE", help="also write the results to FILE")
+    parser.add_argument("--jax-cache", default=None, metavar="DIR", help="JAX compilation cache")
+    args = parser.parse_args(argv)
+    from hexapod_mjx.training import residual_train
+
+    run_dir = args.run_dir
+    needed = (residual_train.META, residual_train.STATE)
+    missing = [name for name in needed if not (run_dir / name).is_file()]
+    if missing:
+        print(f"residual_eval: {run_dir} has no {', '.join(missing)}", file=sys.stderr)
+        return 2
+    try:
+        cfg = residual_train.stored_config(run_dir)
+    except ValueError as e:
+        print(f"residual_eval: {e}", file=sys.stderr)
+        return 2
+    with contextlib.redirect_stdout(sys.stderr):
+        import jax
+
+        if args.jax_cache:
+            jax.config.update("jax_compilation_cache_dir", args.jax_cache)
+        trainer = residual_train.Trainer(cfg, run_dir)
+        trainer.restore()  # reads the run only: rsl-rl opens its TensorBoard writer in learn()
+        results = {
+            "run_dir": str(run_dir),
+            "iterations": trainer.iteration,
+            "seed": args.seed,
+            "heldout": compare(
+                trainer.env,
+                trainer.runner.alg.actor.eval(),
+                args.seconds,
+                args.seed,
+                log=lambda s: print(f"[eval] {s}", file=sys.stderr),
+                residual_gain=args.residual_gain,
+            ),
+        }
+    text = json.dumps(results, indent=2) + "\n"
+    sys.stdout.write(text)
+    if args.json:
+        Path(args.json).write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
