@@ -78,6 +78,15 @@ def nonnegative_float_arg(text: str) -> float:
     return _float_arg(text, lambda v: v >= 0, ">= 0")
 
 
+def write_json_result(result: Any, path: str | None) -> None:
+    """A command's JSON result: to stdout, and to the file `path` (``--json FILE``) if given."""
+    text = json.dumps(result, indent=2) + "\n"
+    sys.stdout.write(text)
+    if path:
+        with open(path, "w", encoding="utf-8") as f:
+            f.write(text)
+
+
 def unit_fraction_arg(text: str) -> float:
     """Parses a finite number in (0, 1]."""
     return _float_arg(text, lambda v: 0 < v <= 1, "in (0, 1]")
@@ -257,11 +266,7 @@ def _run_bench(args: argparse.Namespace) -> int:
             log=lambda msg: print(f"[bench] {msg}", file=sys.stderr, flush=True),
             **options,
         )
-    text = json.dumps(results, indent=2) + "\n"
-    sys.stdout.write(text)
-    if args.json:
-        with open(args.json, "w", encoding="utf-8") as f:
-            f.write(text)
+    write_json_result(results, args.json)
     return 0
 
 
@@ -367,11 +372,7 @@ def _run_walk(args: argparse.Namespace) -> int:
             from hexapod_mjx.eval.plots import plot_walk
 
             plot_walk(ctrl, series, args.plot)
-    text = json.dumps(metrics, indent=2) + "\n"
-    sys.stdout.write(text)
-    if args.json:
-        with open(args.json, "w", encoding="utf-8") as f:
-            f.write(text)
+    write_json_result(metrics, args.json)
     return 0 if metrics["falls"] == 0 else 1
 
 

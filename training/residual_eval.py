@@ -141,11 +141,10 @@ def main(argv: list[str] | None = None) -> int:
     the JSON."""
     import argparse
     import contextlib
-    import json
     import sys
     from pathlib import Path
 
-    from hexapod_mjx.cli import positive_float_arg, unit_fraction_arg
+    from hexapod_mjx.cli import positive_float_arg, unit_fraction_arg, write_json_result
 
     parser = argparse.ArgumentParser(prog="python -m hexapod_mjx.training.residual_eval")
     parser.add_argument("run_dir", type=Path, help="a hexapod train run (meta.json, state.pt, model_<it>.pt)")
@@ -188,10 +187,7 @@ def main(argv: list[str] | None = None) -> int:
                 residual_gain=args.residual_gain,
             ),
         }
-    text = json.dumps(results, indent=2) + "\n"
-    sys.stdout.write(text)
-    if args.json:
-        Path(args.json).write_text(text)
+    write_json_result(results, args.json)
     return 0
 
 

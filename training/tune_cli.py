@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -110,6 +109,8 @@ class _Progress:
 
 def run(args: argparse.Namespace) -> int:
     """Runs ``hexapod tune``; prints the JSON summary to stdout."""
+    from hexapod_mjx.cli import write_json_result
+
     with contextlib.redirect_stdout(sys.stderr):
         from hexapod_mjx.training import tune
 
@@ -141,10 +142,7 @@ def run(args: argparse.Namespace) -> int:
         )
         summary = summarize(result, heldout, tuner)
         tune.save_solution(run_dir / "tuned_gait.json", tuner, result["u"], summary["metadata"])
-    text = json.dumps(summary, indent=2) + "\n"
-    sys.stdout.write(text)
-    if args.json:
-        Path(args.json).write_text(text)
+    write_json_result(summary, args.json)
     return 0
 
 

@@ -429,10 +429,9 @@ def main(argv: list[str] | None = None) -> int:
         )
     else:
         results = sim_to_sim(args.seeds, args.seconds or 12.0)
-    text = json.dumps(results, indent=2) + "\n"
-    sys.stdout.write(text)
-    if args.json:
-        Path(args.json).write_text(text)
+    from hexapod_mjx.cli import write_json_result
+
+    write_json_result(results, args.json)
     return 0
 
 

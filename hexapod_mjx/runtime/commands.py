@@ -234,6 +234,7 @@ def _request_realtime(args: argparse.Namespace, paced: bool) -> None:
 
 def run_run(args: argparse.Namespace) -> int:
     """Loads the bundle, runs the loop, prints the summary (exit 0; 2 refused; 3 safety stop)."""
+    from hexapod_mjx.cli import write_json_result  # here: hexapod_mjx.cli imports us
     from hexapod_mjx.runtime import bundle as bundle_module
     from hexapod_mjx.runtime import loop
     from hexapod_mjx.runtime.controller import RuntimeController
@@ -291,13 +292,9 @@ def run_run(args: argparse.Namespace) -> int:
     for counter in ("received", "lost", "corrupted"):
         if hasattr(hardware, counter):
             out[f"udp_{counter}"] = getattr(hardware, counter)
-    text = json.dumps(out, indent=2) + "\n"
     if not args.quiet:
         print(file=sys.stderr)
-    sys.stdout.write(text)
-    if args.json:
-        with open(args.json, "w", encoding="utf-8") as f:
-            f.write(text)
+    write_json_result(out, args.json)
     return 3 if result.faults != Fault.NONE else 0
 
 
