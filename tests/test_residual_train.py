@@ -297,6 +297,8 @@ def test_a_run_of_an_older_version_is_not_resumed_on_todays_defaults(tmp_path, c
         residual_train.stored_config(tmp_path / "old")
     assert main(["train", "--resume", str(tmp_path / "old"), "--jax-cache", ""]) == 2
     assert "resuming would train on today's defaults" in capsys.readouterr().err
+    assert main(["train", "--resume", str(tmp_path / "nowhere"), "--jax-cache", ""]) == 2
+    assert f"--resume {tmp_path / 'nowhere'}: " in capsys.readouterr().err
     current = dataclasses.replace(CFG, entropy_coef=0.0)
     (tmp_path / "new").mkdir()
     (tmp_path / "new" / residual_train.META).write_text(json.dumps({"config": to_dict(current)}))

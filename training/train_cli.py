@@ -163,13 +163,13 @@ def run(args: argparse.Namespace) -> int:
         def progress(row: dict[str, float]) -> None:
             print(progress_line(row, budget_s), file=sys.stderr, flush=True)
 
-        print(f"[train] {run_dir}: building the env and compiling ...", file=sys.stderr, flush=True)
         if args.resume:
             try:
                 residual_train.stored_config(run_dir)
-            except ValueError as e:  # a stored config this version cannot resume faithfully
-                print(f"hexapod train: {e}", file=sys.stderr)
+            except (OSError, ValueError) as e:  # no run there, or one this version cannot resume
+                print(f"hexapod train: --resume {run_dir}: {e}", file=sys.stderr)
                 return 2
+        print(f"[train] {run_dir}: building the env and compiling ...", file=sys.stderr, flush=True)
         trainer = residual_train.run(config, run_dir, resume=bool(args.resume), progress=progress)
         onnx = residual_export.export_policy(trainer, run_dir / "export", residual_gain=args.residual_gain)
         if trainer.history:
