@@ -169,3 +169,5 @@ def test_cli_export_takes_the_policy_gain_from_its_metadata_or_the_option(tmp_pa
     )
     assert main(["export", "--out", str(tmp_path / "none"), "--residual-gain", "0.5"]) == 2
     assert "--residual-gain needs --policy" in capsys.readouterr().err
+    assert main([*common, str(tmp_path / "third")]) == 2  # not empty: refused in one line
+    assert "hexapod export: export: " in capsys.readouterr().err

@@ -86,7 +86,7 @@ def policy_training_metadata(policy_onnx: str) -> dict | None:
 
 
 def run_export(args: argparse.Namespace) -> int:
-    """Writes the bundle and prints its manifest.
+    """Writes the bundle and prints its manifest (exit 0; 2 when an input is refused).
 
     With a policy from ``hexapod train`` (its ``.json`` metadata beside the ONNX file), the action
     scales, the residual gain and, unless ``--params`` is given, the base controller come from
@@ -117,13 +117,17 @@ def run_export(args: argparse.Namespace) -> int:
             print("hexapod export: --residual-gain needs --policy", file=sys.stderr)
             return 2
         scales = scales._replace(gain=args.residual_gain)
-    out = bundle.export_bundle(
-        args.out,
-        controller,
-        policy_onnx=args.policy,
-        policy_scales=scales,
-        native_tick=not args.no_native_tick,
-    )
+    try:
+        out = bundle.export_bundle(
+            args.out,
+            controller,
+            policy_onnx=args.policy,
+            policy_scales=scales,
+            native_tick=not args.no_native_tick,
+        )
+    except ValueError as e:  # a refused input (it names the field): one line, exit 2
+        print(f"hexapod export: {e}", file=sys.stderr)
+        return 2
     print(json.dumps(bundle.load_bundle(out).manifest, indent=2))
     return 0
 
