@@ -78,6 +78,17 @@ def nonnegative_float_arg(text: str) -> float:
     return _float_arg(text, lambda v: v >= 0, ">= 0")
 
 
+def positive_int_arg(text: str) -> int:
+    """Parses an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be an integer >= 1")
+    return value
+
+
 def write_json_result(result: Any, path: str | None) -> None:
     """A command's JSON result: to stdout, and to the file `path` (``--json FILE``) if given."""
     text = json.dumps(result, indent=2) + "\n"

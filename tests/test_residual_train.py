@@ -321,3 +321,39 @@ def test_the_comparison_command_names_what_a_run_lacks(tmp_path, capsys):
     with pytest.raises(SystemExit):
         residual_eval.main([str(run), "--residual-gain", "0"])
     assert "must be a finite number in (0, 1]" in capsys.readouterr().err
+
+
+def test_the_comparison_runs_an_exported_policy_as_onnxruntime_does():
+    """``residual_eval --policy``'s actor (the exported operations in the runtime's float64
+    NumPy) gives the shipped ONNX file's actions under onnxruntime on the same observations."""
+    from hexapod_mjx.runtime.policy import load_ops
+    from hexapod_mjx.training import residual_eval
+
+    shipped = Path(__file__).parent.parent / "checkpoints" / "residual_policy"
+    actor = residual_eval.exported_actor(load_ops(shipped.with_suffix(".npz")))
+    obs = np.random.default_rng(0).normal(size=(64, 118)).astype(np.float32)
+    actions = actor(TensorDict({"state": torch.from_numpy(obs)}, batch_size=[64]))
+    session = onnxruntime.InferenceSession(str(shipped.with_suffix(".onnx")))
+    reference = np.concatenate([session.run(None, {"obs": row[None]})[0] for row in obs])  # batch 1
+    assert actions.dtype == torch.float32 and actions.shape == (64, 36)
+    np.testing.assert_allclose(actions.numpy(), reference, atol=1e-5)
+    assert np.abs(reference).max() > 0.05  # the trained policy, not the zero start
+
+
+def test_the_comparison_command_refuses_a_bad_exported_policy(tmp_path, capsys):
+    """``--policy`` names a missing file or a bad gain; ``--robots`` belongs to ``--policy``."""
+    import shutil
+
+    from hexapod_mjx.training import residual_eval
+
+    shipped = Path(__file__).parent.parent / "checkpoints" / "residual_policy.json"
+    assert residual_eval.main(["--policy", str(tmp_path / "p.json")]) == 2
+    assert f"no {tmp_path / 'p.json'}, {tmp_path / 'p.npz'}" in capsys.readouterr().err
+    doc = json.loads(shipped.read_text())
+    (tmp_path / "p.json").write_text(json.dumps({**doc, "residual_gain": 0.0}))
+    shutil.copy(shipped.with_suffix(".npz"), tmp_path / "p.npz")
+    assert residual_eval.main(["--policy", str(tmp_path / "p.json")]) == 2
+    assert "residual_gain" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        residual_eval.main([str(tmp_path), "--robots", "4"])
+    assert "--robots goes with --policy" in capsys.readouterr().err

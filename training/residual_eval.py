@@ -20,6 +20,11 @@ leaves the statistics), and the first ``settle_seconds`` are skipped.
 ``python -m hexapod_mjx.training.residual_eval RUN_DIR [--residual-gain G] [--seed S]`` runs the
 comparison on a checkpointed run (its ``model_<it>.pt`` and ``state.pt``, which stay out of git)
 without writing into it: a gain or a reset stream other than the ones ``hexapod train`` used.
+``--policy POLICY.json`` runs it on an exported policy instead (``policy.json`` and the
+``policy.npz`` operations beside it, e.g. the shipped ``checkpoints/residual_policy.json``): the
+env is rebuilt from the policy's own ``task`` and ``base_controller``, the actor is the exported
+chain (`exported_actor`, the runtime's `apply_ops`, float64), and the gain defaults to the
+policy's ``residual_gain``.
 """
 
 from __future__ import annotations
@@ -108,6 +113,31 @@ def deployed(
     return lambda obs: residual.policy_action(actor(obs), residual_gain, torch)[0]
 
 
+def exported_actor(ops: list) -> Callable[[TensorDict], torch.Tensor]:
+    """The exported policy's operations (`runtime.policy.apply_ops`, NumPy, float64: the
+    runtime's arithmetic) as a batched actor on the env's observations (float32 out)."""
+    from hexapod_mjx.runtime.policy import apply_ops
+
+    def actor(obs: TensorDict) -> torch.Tensor:
+        state = obs["state"].numpy().astype(np.float64)
+        return torch.from_numpy(np.asarray(apply_ops(ops, state), dtype=np.float32))
+
+    return actor
+
+
+def exported_policy_env(doc: dict[str, Any], where: str, num_envs: int) -> RslRlVecEnv:
+    """The env a policy document was trained on: its ``task`` (`TaskParams`) over its
+    ``base_controller``, `num_envs` robots."""
+    from hexapod_mjx.controllers import config
+    from hexapod_mjx.envs.hexapod_env import HexapodEnv
+    from hexapod_mjx.envs.task import TaskParams
+    from hexapod_mjx.params import from_dict
+
+    task = from_dict(TaskParams, doc["task"], f"{where}: task")
+    base = config.parse_controller_document(doc["base_controller"], f"{where}: base_controller")
+    return RslRlVecEnv(HexapodEnv(task, ctrl=base.controller), num_envs=num_envs)
+
+
 def compare(
     env: RslRlVecEnv,
     actor: Callable[[TensorDict], torch.Tensor],
@@ -135,56 +165,100 @@ def compare(
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m hexapod_mjx.training.residual_eval RUN_DIR``: the held-out comparison of a
-    checkpointed ``hexapod train`` run (its latest model, its stored config and batch size) at a
-    residual gain and on a reset stream of one's choice, without writing into the run; prints
-    the JSON."""
+    """``python -m hexapod_mjx.training.residual_eval RUN_DIR | --policy POLICY.json``: the
+    held-out comparison of a checkpointed ``hexapod train`` run (its latest model, its stored
+    config and batch size) or of an exported policy, at a residual gain and on a reset stream of
+    one's choice, writing into neither; prints the JSON."""
     import argparse
     import contextlib
+    import json
     import sys
     from pathlib import Path
 
-    from hexapod_mjx.cli import positive_float_arg, unit_fraction_arg, write_json_result
+    from hexapod_mjx.cli import positive_float_arg, positive_int_arg, unit_fraction_arg, write_json_result
 
     parser = argparse.ArgumentParser(prog="python -m hexapod_mjx.training.residual_eval")
-    parser.add_argument("run_dir", type=Path, help="a hexapod train run (meta.json, state.pt, model_<it>.pt)")
-    parser.add_argument("--residual-gain", type=unit_fraction_arg, default=1.0, metavar="G")
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("run_dir", type=Path, nargs="?", help="a hexapod train run")
+    source.add_argument("--policy", type=Path, metavar="JSON", help="an exported policy.json")
+    parser.add_argument(
+        "--residual-gain",
+        type=unit_fraction_arg,
+        default=None,
+        metavar="G",
+        help="share of the residual applied (default: 1 for a run, the policy's own with --policy)",
+    )
     parser.add_argument("--seed", type=int, default=HELDOUT_SEED, help=f"reset key stream ({HELDOUT_SEED})")
     parser.add_argument("--seconds", type=positive_float_arg, default=12.0, metavar="S")
+    parser.add_argument(
+        "--robots",
+        type=positive_int_arg,
+        default=None,
+        metavar="N",
+        help="batch size with --policy (default: the policy's training batch)",
+    )
     parser.add_argument("--json", metavar="FILE", help="also write the results to FILE")
     parser.add_argument("--jax-cache", default=None, metavar="DIR", help="JAX compilation cache")
     args = parser.parse_args(argv)
+    if args.robots is not None and args.policy is None:
+        parser.error("--robots goes with --policy (a run compares on its own batch)")
     from hexapod_mjx.training import residual_train
 
-    run_dir = args.run_dir
-    needed = (residual_train.META, residual_train.STATE)
-    missing = [name for name in needed if not (run_dir / name).is_file()]
-    if missing:
-        print(f"residual_eval: {run_dir} has no {', '.join(missing)}", file=sys.stderr)
-        return 2
-    try:
-        cfg = residual_train.stored_config(run_dir)
-    except ValueError as e:
-        print(f"residual_eval: {e}", file=sys.stderr)
-        return 2
+    if args.policy is not None:
+        from hexapod_mjx.runtime.bundle import check_policy_scales, policy_scales_of
+        from hexapod_mjx.runtime.policy import load_ops
+
+        npz = args.policy.with_suffix(".npz")
+        missing = [str(f) for f in (args.policy, npz) if not f.is_file()]
+        if missing:
+            print(f"residual_eval: no {', '.join(missing)}", file=sys.stderr)
+            return 2
+        try:
+            doc = json.loads(args.policy.read_text(encoding="utf-8"))
+            scales = policy_scales_of(doc)
+            check_policy_scales(scales, str(args.policy))
+            ops = load_ops(npz)
+        except (ValueError, KeyError) as e:
+            print(f"residual_eval: {args.policy}: {e}", file=sys.stderr)
+            return 2
+        gain = scales.gain if args.residual_gain is None else args.residual_gain
+        robots = args.robots or int(doc.get("training", {}).get("config", {}).get("num_envs", 256))
+        described = {"policy": str(args.policy), "robots": robots}
+    else:
+        run_dir = args.run_dir
+        needed = (residual_train.META, residual_train.STATE)
+        missing = [name for name in needed if not (run_dir / name).is_file()]
+        if missing:
+            print(f"residual_eval: {run_dir} has no {', '.join(missing)}", file=sys.stderr)
+            return 2
+        try:
+            cfg = residual_train.stored_config(run_dir)
+        except ValueError as e:
+            print(f"residual_eval: {e}", file=sys.stderr)
+            return 2
+        gain = 1.0 if args.residual_gain is None else args.residual_gain
     with contextlib.redirect_stdout(sys.stderr):
         import jax
 
         if args.jax_cache:
             jax.config.update("jax_compilation_cache_dir", args.jax_cache)
-        trainer = residual_train.Trainer(cfg, run_dir)
-        trainer.restore()  # reads the run only: rsl-rl opens its TensorBoard writer in learn()
+        if args.policy is not None:
+            env, actor = exported_policy_env(doc, str(args.policy), robots), exported_actor(ops)
+        else:
+            trainer = residual_train.Trainer(cfg, run_dir)
+            trainer.restore()  # reads the run only: rsl-rl opens its TensorBoard writer in learn()
+            env, actor = trainer.env, trainer.runner.alg.actor.eval()
+            described = {"run_dir": str(run_dir), "iterations": trainer.iteration}
         results = {
-            "run_dir": str(run_dir),
-            "iterations": trainer.iteration,
+            **described,
             "seed": args.seed,
             "heldout": compare(
-                trainer.env,
-                trainer.runner.alg.actor.eval(),
+                env,
+                actor,
                 args.seconds,
                 args.seed,
                 log=lambda s: print(f"[eval] {s}", file=sys.stderr),
-                residual_gain=args.residual_gain,
+                residual_gain=gain,
             ),
         }
     write_json_result(results, args.json)
