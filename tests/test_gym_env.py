@@ -1,8 +1,9 @@
 """The gymnasium front ends: registered ids, check_env (render included), seeding, refused
 actions, the vector env against the functional env, NEXT_STEP autoreset, offscreen frames.
 
-Compiles: the single-robot reset/step (shared by every HexapodGymEnv with the default task),
-the batched reset/step of one small vector env and the vmapped functional reset/step."""
+Compiles: the single-robot reset/step (shared by every HexapodGymEnv with the default task, and
+the reference the vector env is checked against) and the batched reset/step of one small vector
+env."""
 
 from __future__ import annotations
 
@@ -212,23 +213,27 @@ def test_bad_vector_actions_refused(venv):
 
 
 def test_vector_env_matches_functional_env(venv):
+    """The vector env's batch against each robot run alone through the functional env (its
+    single-robot reset and step: the programs the single env compiled, no new compile)."""
     seed, steps = 11, 4  # before the 5-step time limit
     env = venv.unwrapped.functional_env
     obs, info = venv.reset(seed=seed)
     assert obs in venv.observation_space and np.all(info["elapsed_steps"] == 0)
-    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(seed), N))
-    step = jax.jit(jax.vmap(env.step))
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    states = [reset(key) for key in jax.random.split(jax.random.PRNGKey(seed), N)]
     for k in range(steps + 1):
         if k:
             action = _actions(1, (N, ACTIONS))[k]
             obs, reward, terminated, truncated, infos = venv.step(action)
-            state = step(state, jax.numpy.asarray(action))
-            np.testing.assert_allclose(reward, np.asarray(state.reward), rtol=1e-5, atol=1e-6)
-            np.testing.assert_array_equal(terminated, np.asarray(state.done) > 0.5)
+            states = [step(s, jax.numpy.asarray(a)) for s, a in zip(states, action, strict=True)]
+            # float32 round-off of the batched program against the single one: ~5e-6 in reward
+            np.testing.assert_allclose(reward, [float(s.reward) for s in states], rtol=1e-4, atol=2e-5)
+            np.testing.assert_array_equal(terminated, [float(s.done) > 0.5 for s in states])
             assert not truncated.any() and reward.dtype == np.float64 and terminated.dtype == bool
-            np.testing.assert_allclose(infos["alive"], np.asarray(state.metrics["alive"]))
+            np.testing.assert_allclose(infos["alive"], [float(s.metrics["alive"]) for s in states])
         for key in ("state", "privileged_state"):
-            np.testing.assert_allclose(obs[key], np.asarray(state.obs[key]), rtol=1e-5, atol=1e-6)
+            expected = np.stack([np.asarray(s.obs[key]) for s in states])
+            np.testing.assert_allclose(obs[key], expected, rtol=1e-4, atol=1e-5)
 
 
 def test_next_step_autoreset(venv):
