@@ -354,6 +354,9 @@ def test_the_comparison_command_refuses_a_bad_exported_policy(tmp_path, capsys):
     shutil.copy(shipped.with_suffix(".npz"), tmp_path / "p.npz")
     assert residual_eval.main(["--policy", str(tmp_path / "p.json")]) == 2
     assert "residual_gain" in capsys.readouterr().err
+    (tmp_path / "p.json").write_text(json.dumps({**doc, "task": {**doc["task"], "push_force": -1.0}}))
+    assert residual_eval.main(["--policy", str(tmp_path / "p.json")]) == 2  # checked before building
+    assert "push_force" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         residual_eval.main([str(tmp_path), "--robots", "4"])
     assert "--robots goes with --policy" in capsys.readouterr().err

@@ -125,17 +125,21 @@ def exported_actor(ops: list) -> Callable[[TensorDict], torch.Tensor]:
     return actor
 
 
-def exported_policy_env(doc: dict[str, Any], where: str, num_envs: int) -> RslRlVecEnv:
+def exported_policy_env(doc: dict[str, Any], where: str) -> Callable[[int], RslRlVecEnv]:
     """The env a policy document was trained on: its ``task`` (`TaskParams`) over its
-    ``base_controller``, `num_envs` robots."""
+    ``base_controller``, both checked now (``ValueError`` naming the field); the returned
+    function builds it for a number of robots."""
     from hexapod_mjx.controllers import config
     from hexapod_mjx.envs.hexapod_env import HexapodEnv
     from hexapod_mjx.envs.task import TaskParams
     from hexapod_mjx.params import from_dict
 
+    for key in ("task", "base_controller"):
+        if key not in doc:
+            raise ValueError(f"{where} has no {key!r}")
     task = from_dict(TaskParams, doc["task"], f"{where}: task")
     base = config.parse_controller_document(doc["base_controller"], f"{where}: base_controller")
-    return RslRlVecEnv(HexapodEnv(task, ctrl=base.controller), num_envs=num_envs)
+    return lambda num_envs: RslRlVecEnv(HexapodEnv(task, ctrl=base.controller), num_envs=num_envs)
 
 
 def compare(
@@ -218,6 +222,7 @@ def main(argv: list[str] | None = None) -> int:
             scales = policy_scales_of(doc)
             check_policy_scales(scales, str(args.policy))
             ops = load_ops(npz)
+            make_env = exported_policy_env(doc, str(args.policy))
         except (ValueError, KeyError) as e:
             print(f"residual_eval: {args.policy}: {e}", file=sys.stderr)
             return 2
@@ -243,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.jax_cache:
             jax.config.update("jax_compilation_cache_dir", args.jax_cache)
         if args.policy is not None:
-            env, actor = exported_policy_env(doc, str(args.policy), robots), exported_actor(ops)
+            env, actor = make_env(robots), exported_actor(ops)
         else:
             trainer = residual_train.Trainer(cfg, run_dir)
             trainer.restore()  # reads the run only: rsl-rl opens its TensorBoard writer in learn()
