@@ -31,15 +31,19 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 # in a file, which left the single 200-s test of test_float32_suite.py for the end). Files are
 # handed out as workers become free, so the wall time is closest to half the total when the
 # longest files go first (longest-processing-time-first scheduling).
-# The order: the slowest files of the suite on the 2-core CI machine (--durations, 2026-12-13).
+# The order: the slowest files of the suite on the 2-core CI machine (--durations, 2026-12-14:
+# 390, 280, 245, 245, 200, ~150, 130, 105, 85, 80 s).
 SLOWEST_FILES_FIRST = (
     "test_envs.py",
     "test_gradients.py",
-    "test_walking.py",
     "test_tune.py",
+    "test_walking.py",
     "test_float32_suite.py",
+    "test_gym_env.py",
     "test_cli.py",
     "test_eval_report.py",
+    "test_residual_train.py",
+    "test_sim.py",
 )
 
 
