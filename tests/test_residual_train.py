@@ -360,3 +360,27 @@ def test_the_comparison_command_refuses_a_bad_exported_policy(tmp_path, capsys):
     with pytest.raises(SystemExit):
         residual_eval.main([str(tmp_path), "--robots", "4"])
     assert "--robots goes with --policy" in capsys.readouterr().err
+
+
+def test_the_heldout_comparison_of_zero_actions_is_the_base_exactly(env):
+    """`residual_eval.compare` with an actor of zero actions: the "residual" rollouts are the base
+    rollouts bit for bit (the same reset stream, the zero residual is the base controller), so
+    every change is 0; all robots are scored after the settle, no episode times out, and the
+    metrics are finite and physical."""
+    from hexapod_mjx.training import residual_eval
+
+    lines = []
+    out = residual_eval.compare(
+        env, lambda obs: torch.zeros(env.num_envs, env.num_actions), seconds=1.2, log=lines.append
+    )
+    steps = int(round(1.2 / env.env.dt)) - int(round(1.0 / env.env.dt))
+    for scenario in ("push", "flat"):
+        row = out[scenario]
+        assert row["residual"] == row["base"]
+        assert all(v == 0.0 for v in row["change"].values()), row["change"]
+        base = row["base"]
+        assert base["time_outs"] == 0 and base["robots"] == env.num_envs
+        assert 0.0 < base["cost_of_transport"] < 10.0 and 0.0 < base["velocity_tracking_rms"] < 0.5
+    flat = out["flat"]["base"]
+    assert flat["survival"] == 1.0 and flat["scored_robot_steps"] == env.num_envs * steps
+    assert not any("WARNING" in line for line in lines)

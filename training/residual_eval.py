@@ -15,7 +15,11 @@ deterministic actions (as deployed, at a residual gain: `deployed`) and once wit
   m: the nominal total mass).
 
 Only robots still in their first episode count (a robot that fell is reset by the env and
-leaves the statistics), and the first ``settle_seconds`` are skipped.
+leaves the statistics), and the first ``settle_seconds`` are skipped. Each scenario also reports
+``scored_robot_steps`` (the robot-steps the tracking sums cover: with none, the tracking RMS is
+NaN, not 0) and ``time_outs`` (episodes ended by the time limit inside the window: 0 unless the
+window is longer than the task's episode or the env's episode counters are wrong; `compare`
+warns through `log` when it is not 0).
 
 ``python -m hexapod_mjx.training.residual_eval RUN_DIR [--residual-gain G] [--seed S]`` runs the
 comparison on a checkpointed run (its ``model_<it>.pt`` and ``state.pt``, which stay out of git)
@@ -74,6 +78,7 @@ def rollout(
     alive = torch.ones(n, dtype=torch.bool)
     zeros = torch.zeros(n, env.num_actions)
     sq_v = sq_w = count = power = speed = 0.0
+    time_outs = 0
     steps = int(round(seconds / env.env.dt))
     settle = int(round(settle_seconds / env.env.dt))
     with torch.inference_mode():
@@ -93,15 +98,18 @@ def rollout(
                 count += float(mask.sum())
                 power += float(extras["log"]["Metrics/electrical_power_w"])
                 speed += float(extras["log"]["Metrics/speed"])
+            time_outs += int(extras["time_outs"].sum())
             alive &= ~(fell | extras["time_outs"])
     mass = env.env.ctrl.robot.total_mass
     return {
         "survival": float(alive.float().mean()),
-        "velocity_tracking_rms": float(np.sqrt(sq_v / max(count, 1.0))),
-        "yaw_rate_tracking_rms": float(np.sqrt(sq_w / max(count, 1.0))),
+        "velocity_tracking_rms": float(np.sqrt(sq_v / count)) if count else float("nan"),
+        "yaw_rate_tracking_rms": float(np.sqrt(sq_w / count)) if count else float("nan"),
         "cost_of_transport": power / (mass * GRAVITY * speed) if speed > 0 else float("nan"),
         "robots": float(n),
         "seconds": seconds,
+        "scored_robot_steps": count,
+        "time_outs": time_outs,
     }
 
 
@@ -160,6 +168,11 @@ def compare(
         for name, policy in (("residual", actor), ("base", None)):
             row[name] = rollout(env, policy, seconds, push_scale, seed)
             log(f"{scenario} {name}: {row[name]}")
+            if row[name]["time_outs"] or not row[name]["scored_robot_steps"]:
+                log(
+                    f"WARNING: {scenario} {name}: {row[name]['time_outs']} time-outs and "
+                    f"{row[name]['scored_robot_steps']:.0f} scored robot-steps in the window"
+                )
         row["change"] = {
             k: (row["residual"][k] - row["base"][k]) / abs(row["base"][k]) if row["base"][k] else float("nan")
             for k in ("survival", "velocity_tracking_rms", "yaw_rate_tracking_rms", "cost_of_transport")
