@@ -34,14 +34,16 @@ policy's ``residual_gain``.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 from tensordict import TensorDict
 
 from hexapod_mjx.controllers import residual
-from hexapod_mjx.envs.rsl_rl_env import RslRlVecEnv
+
+if TYPE_CHECKING:
+    from hexapod_mjx.envs.rsl_rl_env import RslRlVecEnv
 
 HELDOUT_SEED = 1_000_003
 GRAVITY = 9.81
@@ -133,23 +135,6 @@ def exported_actor(ops: list) -> Callable[[TensorDict], torch.Tensor]:
     return actor
 
 
-def exported_policy_env(doc: dict[str, Any], where: str) -> Callable[[int], RslRlVecEnv]:
-    """The env a policy document was trained on: its ``task`` (`TaskParams`) over its
-    ``base_controller``, both checked now (``ValueError`` naming the field); the returned
-    function builds it for a number of robots."""
-    from hexapod_mjx.controllers import config
-    from hexapod_mjx.envs.hexapod_env import HexapodEnv
-    from hexapod_mjx.envs.task import TaskParams
-    from hexapod_mjx.params import from_dict
-
-    for key in ("task", "base_controller"):
-        if key not in doc:
-            raise ValueError(f"{where} has no {key!r}")
-    task = from_dict(TaskParams, doc["task"], f"{where}: task")
-    base = config.parse_controller_document(doc["base_controller"], f"{where}: base_controller")
-    return lambda num_envs: RslRlVecEnv(HexapodEnv(task, ctrl=base.controller), num_envs=num_envs)
-
-
 def compare(
     env: RslRlVecEnv,
     actor: Callable[[TensorDict], torch.Tensor],
@@ -188,7 +173,6 @@ def main(argv: list[str] | None = None) -> int:
     one's choice, writing into neither; prints the JSON."""
     import argparse
     import contextlib
-    import json
     import sys
     from pathlib import Path
 
@@ -219,29 +203,50 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.robots is not None and args.policy is None:
         parser.error("--robots goes with --policy (a run compares on its own batch)")
+    with contextlib.redirect_stdout(sys.stderr):  # stdout carries only the JSON (mujoco.mjx prints there)
+        results = _command_results(args)
+    if isinstance(results, int):
+        return results
+    write_json_result(results, args.json)
+    return 0
+
+
+def _command_results(args: Any) -> dict[str, Any] | int:
+    """The comparison `main` asked for, or the exit status 2 of a refused input (said on stderr)."""
+    import sys
+
+    import jax
+
+    from hexapod_mjx.envs.rsl_rl_env import RslRlVecEnv
     from hexapod_mjx.training import residual_train
 
+    if args.jax_cache:
+        jax.config.update("jax_compilation_cache_dir", args.jax_cache)
+
     if args.policy is not None:
-        from hexapod_mjx.runtime.bundle import check_policy_scales, policy_scales_of
-        from hexapod_mjx.runtime.policy import load_ops
+        from hexapod_mjx.envs.hexapod_env import HexapodEnv
+        from hexapod_mjx.envs.task import TaskParams
+        from hexapod_mjx.eval.evaluate import residual_policy
+        from hexapod_mjx.params import from_dict
 
         npz = args.policy.with_suffix(".npz")
         missing = [str(f) for f in (args.policy, npz) if not f.is_file()]
         if missing:
             print(f"residual_eval: no {', '.join(missing)}", file=sys.stderr)
             return 2
-        try:
-            doc = json.loads(args.policy.read_text(encoding="utf-8"))
-            scales = policy_scales_of(doc)
-            check_policy_scales(scales, str(args.policy))
-            ops = load_ops(npz)
-            make_env = exported_policy_env(doc, str(args.policy))
+        try:  # the loader `hexapod eval` uses: scales, gain, operations, base controller checked
+            base, policy, doc = residual_policy(str(args.policy))
+            if "task" not in doc:
+                raise ValueError("has no 'task'")
+            task = from_dict(TaskParams, doc["task"], f"{args.policy}: task")
         except (ValueError, KeyError) as e:
             print(f"residual_eval: {args.policy}: {e}", file=sys.stderr)
             return 2
-        gain = scales.gain if args.residual_gain is None else args.residual_gain
+        gain = policy.residual_gain if args.residual_gain is None else args.residual_gain
         robots = args.robots or int(doc.get("training", {}).get("config", {}).get("num_envs", 256))
         described = {"policy": str(args.policy), "robots": robots}
+        env = RslRlVecEnv(HexapodEnv(task, ctrl=base.controller), num_envs=robots)
+        actor = exported_actor(policy.ops)
     else:
         run_dir = args.run_dir
         needed = (residual_train.META, residual_train.STATE)
@@ -255,32 +260,22 @@ def main(argv: list[str] | None = None) -> int:
             print(f"residual_eval: {e}", file=sys.stderr)
             return 2
         gain = 1.0 if args.residual_gain is None else args.residual_gain
-    with contextlib.redirect_stdout(sys.stderr):
-        import jax
-
-        if args.jax_cache:
-            jax.config.update("jax_compilation_cache_dir", args.jax_cache)
-        if args.policy is not None:
-            env, actor = make_env(robots), exported_actor(ops)
-        else:
-            trainer = residual_train.Trainer(cfg, run_dir)
-            trainer.restore()  # reads the run only: rsl-rl opens its TensorBoard writer in learn()
-            env, actor = trainer.env, trainer.runner.alg.actor.eval()
-            described = {"run_dir": str(run_dir), "iterations": trainer.iteration}
-        results = {
-            **described,
-            "seed": args.seed,
-            "heldout": compare(
-                env,
-                actor,
-                args.seconds,
-                args.seed,
-                log=lambda s: print(f"[eval] {s}", file=sys.stderr),
-                residual_gain=gain,
-            ),
-        }
-    write_json_result(results, args.json)
-    return 0
+        trainer = residual_train.Trainer(cfg, run_dir)
+        trainer.restore()  # reads the run only: rsl-rl opens its TensorBoard writer in learn()
+        env, actor = trainer.env, trainer.runner.alg.actor.eval()
+        described = {"run_dir": str(run_dir), "iterations": trainer.iteration}
+    return {
+        **described,
+        "seed": args.seed,
+        "heldout": compare(
+            env,
+            actor,
+            args.seconds,
+            args.seed,
+            log=lambda s: print(f"[eval] {s}", file=sys.stderr),
+            residual_gain=gain,
+        ),
+    }
 
 
 if __name__ == "__main__":
