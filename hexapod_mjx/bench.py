@@ -61,6 +61,7 @@ from hexapod_mjx.controllers import gait, walking
 from hexapod_mjx.eval.walk import Segment, closed_loop_scan, command_schedule
 from hexapod_mjx.model import build_model
 from hexapod_mjx.params import HexapodParams
+from hexapod_mjx.runtime.benchmarks import cpu_model
 from hexapod_mjx.sim import HexapodSim
 
 DEFAULT_BATCH_SIZES = (1, 64, 256, 1024)
@@ -330,17 +331,6 @@ def _peak_rss_mb() -> float:
     return rss / 2**20 if sys.platform == "darwin" else rss / 1024  # bytes on macOS, KB on Linux
 
 
-def _cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
 def _versions() -> dict[str, str]:
     versions = {}
     for name in _VERSION_PACKAGES:
@@ -494,7 +484,7 @@ def run_benchmark(
         "machine": {
             "platform": platform.platform(),
             "machine": platform.machine(),
-            "cpu_model": _cpu_model(),
+            "cpu_model": cpu_model(),
             "cpu_count": nthread,
             "python": platform.python_version(),
             "jax_backend": jax.default_backend(),

@@ -14,6 +14,7 @@ import os
 import pathlib
 
 import jax
+import pytest
 
 FLOAT32_RUN = os.environ.get("HEXAPOD_FLOAT32_TESTS") == "1"
 collect_ignore = [] if FLOAT32_RUN else ["float32"]
@@ -50,3 +51,17 @@ SLOWEST_FILES_FIRST = (
 def pytest_collection_modifyitems(session, config, items):
     rank = {name: i for i, name in enumerate(SLOWEST_FILES_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: files stay whole
+
+
+@pytest.fixture(scope="module")
+def native_cache(tmp_path_factory) -> pathlib.Path:
+    """A compiled-library cache of the module's own for the native tick (`native_tick.cache_dir`):
+    each module's generated ticks compile once, and never into the user's cache."""
+    path = tmp_path_factory.mktemp("native_cache")
+    previous = os.environ.get("HEXAPOD_NATIVE_CACHE")
+    os.environ["HEXAPOD_NATIVE_CACHE"] = str(path)
+    yield path
+    if previous is None:
+        del os.environ["HEXAPOD_NATIVE_CACHE"]
+    else:
+        os.environ["HEXAPOD_NATIVE_CACHE"] = previous

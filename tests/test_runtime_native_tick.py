@@ -23,10 +23,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_runtime_xla_tick import _bundle, _run, assert_walk_equals_numpy
+from test_runtime_xla_tick import COMPARED, _bundle, _run, assert_walk_equals_numpy
 
 from hexapod_mjx.runtime import bundle as B
-from hexapod_mjx.runtime import c_codegen, native_tick
+from hexapod_mjx.runtime import c_codegen, native_tick, tick_source
 from hexapod_mjx.runtime.controller import RuntimeController
 from hexapod_mjx.runtime.mujoco_backend import MujocoHardware
 from hexapod_mjx.runtime.replay_backend import ReplayHardware
@@ -34,20 +34,7 @@ from hexapod_mjx.runtime.tick_log import read_log
 
 
 @pytest.fixture(scope="module")
-def cache(tmp_path_factory) -> pathlib.Path:
-    """A compiled-library cache of this module's own (the libraries compile once per module)."""
-    path = tmp_path_factory.mktemp("native_cache")
-    previous = os.environ.get("HEXAPOD_NATIVE_CACHE")
-    os.environ["HEXAPOD_NATIVE_CACHE"] = str(path)
-    yield path
-    if previous is None:
-        del os.environ["HEXAPOD_NATIVE_CACHE"]
-    else:
-        os.environ["HEXAPOD_NATIVE_CACHE"] = previous
-
-
-@pytest.fixture(scope="module")
-def both(tmp_path_factory, cache) -> dict[bool, tuple]:
+def both(tmp_path_factory, native_cache) -> dict[bool, tuple]:
     """Without and with a policy: the bundle (with tick.c), its NumPy run on mujoco (log path and
     records) and the native replay of that log."""
     out = {}
@@ -79,6 +66,16 @@ def test_native_backend_repeats_its_currents_bit_for_bit(runs, tmp_path):
     assert np.array_equal(again["controller_current"], replayed["controller_current"])
 
 
+def test_the_compiled_update_gives_the_python_paths_commands_bit_for_bit(runs, tmp_path):
+    """The loop's walking update as one call of ``hexapod_update`` (the default) against the
+    Python update around ``hexapod_tick`` (counts to angles, the supervisor's check and clamp in
+    NumPy): every logged value is the same bits."""
+    bundle, numpy_log, _, fused = runs
+    python = _run(bundle, ReplayHardware(numpy_log), tmp_path / "python.log", "native", fused_update=False)
+    for name in (*COMPARED, "stage", "faults", "clamped"):
+        assert np.array_equal(fused[name], python[name]), name
+
+
 def test_hexapod_run_native_in_a_fresh_process_compiling_again_repeats_them(both, tmp_path):
     """``hexapod run --tick-backend native`` with an empty library cache: the C compiled again in
     another process gives the same bits."""
@@ -104,6 +101,8 @@ hw = MujocoHardware(ctl.robot)
 hw.open()
 result = loop.run_loop(hw, ctl, 450, paced=False)
 assert result.faults == 0 and result.stages[449] == 3, result
+walking = int((result.stages[:450] == 3).sum())
+assert result.compiled_updates == walking > 0, (result.compiled_updates, walking)  # every walking tick
 heavy = sorted(m for m in ("jax", "jaxlib", "flax", "torch", "onnxruntime") if m in sys.modules)
 print("heavy:", heavy)
 """
@@ -199,7 +198,7 @@ def _primitives(a, b, x, keys, values, index):
     return out
 
 
-def test_tricky_primitives_equal_jax(cache):
+def test_tricky_primitives_equal_jax(native_cache):
     rng = np.random.default_rng(1)
     a = rng.standard_normal((2, 4, 4)) + 3.0 * np.eye(4)
     a[1, 0, :] = [0.1, 5.0, -2.0, 1.0]  # pivoting moves rows
@@ -242,9 +241,9 @@ def test_weights_read_as_float32_give_the_same_bits(both, monkeypatch):
         bundle.policy,
         bundle.policy_scales,
     )
-    narrowed = c_codegen.tick_c_source(params)
+    narrowed = tick_source.tick_c_source(params)
     monkeypatch.setattr(c_codegen, "NARROW_MIN", 2**62)
-    wide = c_codegen.tick_c_source(params)
+    wide = tick_source.tick_c_source(params)
     assert narrowed.count("static const float") >= 3 and "static const float" not in wide
     ticks = [native_tick.NativeWalkingTick(source) for source in (narrowed, wide)]
     rng = np.random.default_rng(0)
@@ -258,3 +257,59 @@ def test_weights_read_as_float32_give_the_same_bits(both, monkeypatch):
             tick.step()
         assert np.abs(ticks[0].action).max() > 0.0
         np.testing.assert_array_equal(ticks[0].outputs, ticks[1].outputs)
+
+
+def test_the_compiled_update_equals_its_numpy_sources(both):
+    """``hexapod_update`` on random counts: the readings' angles are `encoder_angles` bit for
+    bit and become the previous angles, the margin is `sensor_margin` (to 1e-12; NaN for a NaN
+    reading, > 0 for a joint past its safety range), the command `limited_current` of the
+    currents bit for bit (clamped where they exceed the limit) and the peak their max |.|; the
+    currents equal ``hexapod_tick`` on the same inputs bit for bit."""
+    from hexapod_mjx.runtime import hardware, safety
+
+    bundle = both[True][0]
+    robot = bundle.controller.controller.robot
+    update = native_tick.NativeWalkingTick(bundle.tick_c)
+    tick = native_tick.NativeWalkingTick(bundle.tick_c)
+    assert update.has_update
+    resolution, bounds = hardware.count_resolution(robot), safety.sensor_bounds(bundle.safety, robot)
+    limit = float(robot.actuator.current_limit)
+    home = np.concatenate([bundle.interface["home_joint_angle"], bundle.interface["home_motor_angle"]])
+    rng = np.random.default_rng(1)
+    margins, peaks, initial = [], [], update.carry.copy()
+    for k in range(40):
+        angles = home + rng.normal(0.0, 0.2 if k % 2 else 0.02, 36)
+        update.counts[:] = np.round(angles / resolution).astype(np.int32)
+        if k == 5:
+            update.counts[7] = 10**6  # far past its safety range
+        update.input["gyro"][:], update.input["roll_pitch"][:] = (
+            rng.normal(0.0, 0.3, 3),
+            rng.normal(0.0, 0.1, 2),
+        )
+        if k == 9:
+            update.input["gyro"][2] = np.nan
+        for t in (update, tick):
+            t.input["command_progress"][0], t.input["residual_fade"][0] = 1.0, 0.5
+        update.carry[:] = tick.carry[:] = initial  # a NaN reading leaves NaN in the state
+        tick.inputs[:] = update.inputs
+        tick.inputs[:36] = hardware.encoder_angles(update.counts, resolution)
+        update.update()
+        tick.step()
+        readings = update.packed_readings
+        assert np.array_equal(readings[:36], hardware.encoder_angles(update.counts, resolution))
+        assert np.array_equal(update.input["previous_joint"], readings[:18])
+        assert np.array_equal(update.input["previous_motor"], readings[18:36])
+        assert np.array_equal(update.outputs, tick.outputs, equal_nan=True)
+        assert np.array_equal(update.carry, tick.carry, equal_nan=True)
+        command, peak = safety.limited_current(update.current, limit)
+        assert np.array_equal(update.guarded["command"], command, equal_nan=True)
+        assert np.array_equal(update.guarded["current_peak"], [peak], equal_nan=True)
+        peaks.append(peak)
+        margin = update.guarded["sensor_margin"][0]
+        margins.append(margin)
+        if k == 9:
+            assert np.isnan(margin)
+        else:
+            np.testing.assert_allclose(margin, safety.sensor_margin(bounds, readings), rtol=0, atol=1e-12)
+    assert margins[5] > 1.0 and min(margins) < 0.0 < np.nanmax(margins[:5] + margins[6:9] + margins[10:])
+    assert np.nanmin(peaks) < limit < np.nanmax(peaks[:5] + peaks[6:])  # clamped and not

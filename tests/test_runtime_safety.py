@@ -55,8 +55,17 @@ def bundle(tmp_path_factory):
     return B.load_bundle(B.export_bundle(tmp_path_factory.mktemp("b") / "bundle", config.thesis_controller()))
 
 
-def _run(bundle, fault: str, tmp_path):
-    controller = RuntimeController(bundle)
+@pytest.fixture(scope="module")
+def native_bundle(tmp_path_factory, native_cache):
+    """The same bundle with tick.c: its walking ticks run the compiled update (`hexapod_update`),
+    whose margin and current peak the supervisor reads instead of checking in NumPy."""
+    out = tmp_path_factory.mktemp("native") / "bundle"
+    return B.load_bundle(B.export_bundle(out, config.thesis_controller(), native_tick=True))
+
+
+def _run(bundle, fault: str, tmp_path, tick_backend: str = "numpy"):
+    controller = RuntimeController(bundle, tick_backend=tick_backend)
+    assert (controller.compiled_update is not None) == (tick_backend == "native")
     hardware = Faulty(controller.robot, fault)
     hardware.open()
     log = TickLog(tmp_path / "run.log", {})
@@ -75,10 +84,12 @@ def _run(bundle, fault: str, tmp_path):
         ("estop", Fault.ESTOP, "E-stop pressed", 0),
     ],
 )
+@pytest.mark.parametrize("tick_backend", ["numpy", "native"])
 def test_sensor_fault_ends_in_the_safe_state_with_its_cause(
-    bundle, tmp_path, fault, bit, cause, ticks_to_trip
+    bundle, native_bundle, tmp_path, fault, bit, cause, ticks_to_trip, tick_backend
 ):
-    result, hardware, rec, events = _run(bundle, fault, tmp_path)
+    native = tick_backend == "native"
+    result, hardware, rec, events = _run(native_bundle if native else bundle, fault, tmp_path, tick_backend)
     assert result.end == "fault" and result.faults == bit
     assert [e["kind"] for e in events] == [bit.name] and cause in events[0]["cause"]
     trip = events[0]["tick"]

@@ -33,12 +33,14 @@ TOLERANCE_A = 1e-9
 COMPARED = ("controller_current", "command", "action", "height", "contact", "stance_weight", "gait_phase")
 
 
-def _run(bundle: B.Bundle, hardware, log_path: pathlib.Path, tick_backend: str) -> np.ndarray:
+def _run(
+    bundle: B.Bundle, hardware, log_path: pathlib.Path, tick_backend: str, fused_update: bool = True
+) -> np.ndarray:
     """Runs a controller of `tick_backend` on `hardware`, logging every tick; the records."""
     controller = RuntimeController(bundle, tick_backend=tick_backend)
     hardware.open()
     log = TickLog(log_path, {})
-    result = run_loop(hardware, controller, TICKS, paced=False, log=log)
+    result = run_loop(hardware, controller, TICKS, paced=False, log=log, fused_update=fused_update)
     log.close()
     assert result.faults == 0
     return read_log(log_path)[1]

@@ -1,26 +1,28 @@
 """Benchmarks of the runtime (they print JSON; not tests): tick compute time and sim-to-sim walking.
 
     python -m hexapod_mjx.runtime.benchmarks tick [--seconds S] [--backends numpy,xla,native] [--cpu N]
-        [--hardware mujoco,udp] [--priority P] [--spin-us US,...] [--policy FILE.onnx] [--json FILE]
+        [--hardware mujoco,udp] [--priority P] [--spin-us US,...] [--policy FILE.onnx]
+        [--native-update compiled,python] [--json FILE]
     python -m hexapod_mjx.runtime.benchmarks sim2sim [--seeds 10] [--seconds 10] [--json FILE]
 
 ``tick``: the update of one tick (`loop.LoopResult.compute_ns`: counts to angles, supervisor,
 controller, command limit) on the `mujoco` backend, free-running, in the walking stage, for the
 bundle as exported and for the same bundle with a residual MLP (118-256-128-36, ELU, normalizer,
-the rsl-rl layout, random weights: `random_policy_onnx`), and the same at 1 kHz
-(``ctrl_dt = sim_dt = 1 ms``), paced, with its overruns; each with every tick backend
-(``--backends numpy,xla,native``), side by side in one process, with its startup time (the xla
-and native backends compile then; native's compiled library is cached, so only its first start
-runs the C compiler); ``--cpu N`` pins the process, every thread, to CPU N first (as
-``hexapod run --realtime`` does). ``--hardware udp`` runs the same against ``hexapod hw-sim`` in
-another process, pinned to another CPU: the robot across a process boundary, as in deployment,
-where the physics no longer runs on the control core between ticks. ``--priority P`` runs each
-loop under SCHED_FIFO at P (the rest of the benchmark stays on the normal scheduler). With the
-xla backend the process runs JAX's CPU computations on the calling thread
-(`xla_tick.prefer_inline_execution`, as ``hexapod run`` does). After each native run (normal
-scheduler), the generated tick alone is timed again on one fixed snapshot of its inputs and
-state, paced the same way (``fixed_tick_us_*``): the same work every tick, so its tail is the
-machine's, the floor under the loop's.
+the rsl-rl layout, random weights: `random_policy_onnx`), and the same at 1 kHz (``ctrl_dt =
+sim_dt = 1 ms``), paced, with its overruns; each with every tick backend (``--backends
+numpy,xla,native``), side by side in one process, with its startup time (the xla and native
+backends compile then; native's compiled library is cached, so only its first start runs the C
+compiler; ``--native-update compiled,python`` times its walking update both as one call of the
+generated ``hexapod_update`` and as the Python update around ``hexapod_tick``); ``--cpu N`` pins
+the process, every thread, to CPU N first (as ``hexapod run --realtime`` does). ``--hardware udp``
+runs the same against ``hexapod hw-sim`` in another process, pinned to another CPU: the robot
+across a process boundary, as in deployment, where the physics no longer runs on the control core
+between ticks. ``--priority P`` runs each loop under SCHED_FIFO at P (the rest of the benchmark
+stays on the normal scheduler). With the xla backend the process runs JAX's CPU computations on
+the calling thread (`xla_tick.prefer_inline_execution`, as ``hexapod run`` does). After each
+native run (normal scheduler), the generated tick alone is timed again on one fixed snapshot of
+its inputs and state, paced the same way (``fixed_tick_us_*``): the same work every tick, so its
+tail is the machine's, the floor under the loop's.
 
 ``sim2sim``: the bundle walks on the `mujoco` backend in-process and over `udp` against
 ``hexapod hw-sim`` in another process, one run per seed, against `eval.walk.walk_rollout` in MJX
@@ -35,6 +37,7 @@ import dataclasses
 import datetime
 import gc
 import importlib.metadata
+import itertools
 import json
 import os
 import platform
@@ -54,6 +57,8 @@ from hexapod_mjx.runtime.loop import percentile_us, pin_process, run_loop, summa
 from hexapod_mjx.runtime.mujoco_backend import MujocoHardware
 from hexapod_mjx.runtime.udp_backend import UdpHardware
 
+NATIVE_UPDATES = ("compiled", "python")  # the native backend's walking update (`tick_benchmark`)
+
 
 def _installed_version(package: str) -> str | None:
     try:
@@ -62,11 +67,24 @@ def _installed_version(package: str) -> str | None:
         return None
 
 
+def cpu_model() -> str:
+    """The CPU's model name (Linux: /proc/cpuinfo; elsewhere `platform.processor`)."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
 def _machine() -> dict[str, Any]:
     versions = {p: _installed_version(p) for p in ("numpy", "mujoco", "jax", "jaxlib", "hexapod-mjx")}
     return {
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "cpu_count": os.cpu_count(),
+        "cpu_model": cpu_model(),
         "python": platform.python_version(),
         "versions": versions,
     }
@@ -171,6 +189,7 @@ def _tick_times(
     sim_cpu: int | None,
     priority: int | None,
     spin_us: float,
+    fused_update: bool = True,
 ) -> dict[str, Any]:
     started = time.perf_counter()
     controller = RuntimeController(bundle, tick_backend=tick_backend)
@@ -186,7 +205,14 @@ def _tick_times(
         if priority is not None:  # this thread only, for the loop only
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
         ticks = int(round(seconds / controller.dt))
-        result = run_loop(hardware, controller, ticks, paced=paced, spin_us=spin_us if paced else 0.0)
+        result = run_loop(
+            hardware,
+            controller,
+            ticks,
+            paced=paced,
+            spin_us=spin_us if paced else 0.0,
+            fused_update=fused_update,
+        )
     finally:
         if priority is not None:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
@@ -202,6 +228,7 @@ def _tick_times(
         fixed = _fixed_tick_times(controller, int(walk.sum()), paced, spin_us if paced else 0.0)
     return {
         "tick_backend": tick_backend,
+        "update": "compiled" if fused_update and controller.compiled_update is not None else "python",
         "hardware": hardware_name,
         "spin_us": spin_us if paced else 0.0,
         "control_hz": round(1.0 / controller.dt),
@@ -225,6 +252,7 @@ def tick_benchmark(
     priority: int | None = None,
     spin_us: tuple[float, ...] = (0.0,),
     policy: Path | None = None,
+    native_updates: tuple[str, ...] = ("compiled",),
 ) -> dict[str, Any]:
     """Tick compute p50/p99/max with and without the policy, at the bundle's rate and at 1 kHz, for
     each tick backend (run one after the other on the same bundle) and each hardware backend
@@ -232,7 +260,9 @@ def tick_benchmark(
     another CPU than `cpu` when there is one), the loop pinned to `cpu` if given and run under
     SCHED_FIFO at `priority` if given (as ``hexapod run --realtime``; raises where refused), the
     paced loops run once for each of `spin_us`, busy-waiting that long before each deadline
-    (`loop.run_loop`; the free-running ones do not wait). The policy: the
+    (`loop.run_loop`; the free-running ones do not wait), the native backend once for each of
+    `native_updates` (``compiled``: each walking tick's whole update as one call of the generated
+    ``hexapod_update``; ``python``: the Python update around ``hexapod_tick``). The policy: the
     ONNX file `policy` from ``hexapod train`` (its scales from the metadata beside it; e.g. the
     shipped ``checkpoints/residual_policy.onnx``), or None for `random_policy_onnx`."""
     from hexapod_mjx.runtime.commands import (
@@ -279,13 +309,21 @@ def tick_benchmark(
                     policy_scales=scales if with_policy else None,
                     native_tick="native" in backends,
                 )
-                for hw in hardware:
-                    for backend in backends:
-                        paced = name == "1 kHz"
-                        for spin in spin_us if paced else (0.0,):
-                            bundle = B.load_bundle(path)
-                            run = _tick_times(bundle, seconds, paced, backend, hw, sim_cpu, priority, spin)
-                            results["runs"].append({"name": name, "policy": with_policy, **run})
+                paced = name == "1 kHz"
+                for hw, backend, spin in itertools.product(hardware, backends, spin_us if paced else (0.0,)):
+                    for update in native_updates if backend == "native" else ("python",):
+                        run = _tick_times(
+                            B.load_bundle(path),
+                            seconds,
+                            paced,
+                            backend,
+                            hw,
+                            sim_cpu,
+                            priority,
+                            spin,
+                            fused_update=update == "compiled",
+                        )
+                        results["runs"].append({"name": name, "policy": with_policy, **run})
     return results
 
 
@@ -409,8 +447,18 @@ def main(argv: list[str] | None = None) -> int:
         metavar="FILE.onnx",
         help="tick: the policy from hexapod train (default: a random 118-256-128-36 one)",
     )
+    parser.add_argument(
+        "--native-update",
+        default="compiled",
+        metavar="PATH,...",
+        help="tick: the native backend's walking update, comma-separated; one run each (compiled: "
+        "one call of the generated hexapod_update; python: the Python update around hexapod_tick)",
+    )
     args = parser.parse_args(argv)
     if args.which == "tick":
+        updates = tuple(u for u in args.native_update.split(",") if u)
+        if not updates or set(updates) - set(NATIVE_UPDATES):
+            parser.error(f"--native-update {args.native_update!r}; allowed: {', '.join(NATIVE_UPDATES)}")
         backends = tuple(b for b in args.backends.split(",") if b)
         unknown = sorted(set(backends) - set(TICK_BACKENDS))
         if unknown or not backends:
@@ -425,7 +473,7 @@ def main(argv: list[str] | None = None) -> int:
         except argparse.ArgumentTypeError as e:
             parser.error(f"--spin-us {args.spin_us!r}: comma-separated microseconds; {e}")
         results = tick_benchmark(
-            args.seconds or 6.0, backends, args.cpu, hardware, args.priority, spins, args.policy
+            args.seconds or 6.0, backends, args.cpu, hardware, args.priority, spins, args.policy, updates
         )
     else:
         results = sim_to_sim(args.seeds, args.seconds or 12.0)

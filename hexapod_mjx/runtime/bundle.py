@@ -11,7 +11,8 @@ Layout::
     policy.onnx      the residual policy as exported by rsl-rl (normalizer baked in), when given
     policy.npz       the same policy as plain operations and weights (`runtime.policy`)
     tick.c           optional (``hexapod export`` writes it): the walking tick as C generated from
-                     the jaxpr of the same controller and policy (`runtime.c_codegen`), for
+                     the jaxpr of the same controller and policy, and the loop's whole walking
+                     update with the safety limits (`runtime.tick_source`), for
                      ``tick_backend="native"``; it carries the sha256 of the controller.json,
                      interface.json and policy.npz it was generated from (`tick_parameters_sha256`)
 
@@ -188,11 +189,13 @@ def tick_parameters_sha256(path: pathlib.Path) -> str:
 
 
 def tick_source(path: pathlib.Path) -> str:
-    """The C source of the walking tick for the bundle files written in `path` (needs JAX).
+    """The C source of the walking tick and the loop's walking update for the bundle files
+    written in `path` (needs JAX; `tick_source.tick_c_source`).
 
     It is generated from what `load_bundle` and `controller.RuntimeController` read back from
     those files, so it closes over exactly the numbers the NumPy tick uses."""
-    from hexapod_mjx.runtime import c_codegen, xla_tick  # export side only: JAX
+    from hexapod_mjx.runtime import xla_tick  # export side only: JAX
+    from hexapod_mjx.runtime.tick_source import tick_c_source
 
     controller = parse_controller_document(_read_json(path / CONTROLLER), f"export: {CONTROLLER}")
     interface = _read_json(path / INTERFACE)
@@ -206,7 +209,8 @@ def tick_source(path: pathlib.Path) -> str:
         ops,
         scales,
     )
-    return c_codegen.tick_c_source(params, tick_parameters_sha256(path))
+    safety = from_dict(SafetyLimits, interface.get("safety", {}))
+    return tick_c_source(params, tick_parameters_sha256(path), safety)
 
 
 def _write_json(path: pathlib.Path, doc: Any) -> None:

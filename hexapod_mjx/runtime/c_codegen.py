@@ -1,13 +1,14 @@
 """C99 source generated mechanically from a jaxpr: the native tick backend's code, from the one source.
 
-`tick_c_source` traces exactly the function the xla backend compiles (`xla_tick.tick_function`:
-the walking controller and, with a policy, its observation and operations, every parameter and
-weight closed over) with `jax.make_jaxpr` in float64 and translates its equations one by one into
-one self-contained C translation unit (`runtime.native_tick` compiles and calls it; it needs no
-JAX). Nothing of the control law is written here: this module only knows the semantics of XLA's
-primitives, for the static shapes of the trace.
+`runtime.tick_source` traces exactly the function the xla backend compiles
+(`xla_tick.tick_function`: the walking controller and, with a policy, its observation and
+operations, every parameter and weight closed over) with `jax.make_jaxpr` in float64, and this
+module translates its equations one by one into one self-contained C translation unit
+(`runtime.native_tick` compiles and calls it; it needs no JAX). Nothing of the control law is
+written here: this module only knows the semantics of XLA's primitives, for the static shapes of
+the trace.
 
-Translation (`jaxpr_c_source` for any jaxpr; the tick is one instance):
+Translation (`jaxpr_c_source` for any jaxpr; `c_function` for one function of a `Unit`):
 
 - every jaxpr variable becomes a fixed-size local array (``double``, ``int32_t``, ``int64_t`` or
   ``bool``, row-major); reshapes, squeezes, contiguous slices and same-type conversions alias
@@ -35,12 +36,10 @@ import math
 from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 from jax.extend import core as jcore
 
-from hexapod_mjx.runtime import c_storage, native_tick, xla_tick
+from hexapod_mjx.runtime import c_storage
 
 UNROLL = 8  # copies of at most this many elements are written out, larger ones loop over a table
 NARROW_MIN = 1024  # constant matrices of at least this many elements are read as float32 where exact
@@ -279,7 +278,7 @@ def _is_arange(table: np.ndarray) -> int | None:
     return start if np.array_equal(table, np.arange(start, start + table.size)) else None
 
 
-class _Unit:
+class Unit:
     """One translation unit being generated: tables, constants, helpers and statements."""
 
     def __init__(self) -> None:
@@ -448,7 +447,7 @@ def _strides(shape: Sequence[int]) -> list[int]:
 
 # --- elementwise primitives ---------------------------------------------------------------------------
 def _float_or_int(float_fn: Callable[..., str], int_fn: Callable[..., str] | None = None):
-    def rule(unit: _Unit, dtype: np.dtype) -> Callable[..., str]:
+    def rule(unit: Unit, dtype: np.dtype) -> Callable[..., str]:
         if np.issubdtype(dtype, np.floating):
             return float_fn
         if int_fn is None:
@@ -458,13 +457,13 @@ def _float_or_int(float_fn: Callable[..., str], int_fn: Callable[..., str] | Non
     return rule
 
 
-def _c_max(unit: _Unit, dtype: np.dtype):
+def _c_max(unit: Unit, dtype: np.dtype):
     if np.issubdtype(dtype, np.floating):
         return lambda a, b: f"{unit.helper('hx_max')}({a}, {b})"
     return lambda a, b: f"({a} > {b} ? {a} : {b})"
 
 
-def _c_min(unit: _Unit, dtype: np.dtype):
+def _c_min(unit: Unit, dtype: np.dtype):
     if np.issubdtype(dtype, np.floating):
         return lambda a, b: f"{unit.helper('hx_min')}({a}, {b})"
     return lambda a, b: f"({a} < {b} ? {a} : {b})"
@@ -475,7 +474,7 @@ def _libm(name: str):
 
 
 def _logical(bool_op: str, int_op: str):
-    def rule(unit: _Unit, dtype: np.dtype):
+    def rule(unit: Unit, dtype: np.dtype):
         op = bool_op if dtype == np.bool_ else int_op
         return lambda a, b: f"({a} {op} {b})"
 
@@ -490,7 +489,7 @@ def _int_rem(a: str, b: str) -> str:
     return f"({b} == 0 ? {a} : {a} % {b})"
 
 
-_ELEMENTWISE: dict[str, Callable[[_Unit, np.dtype], Callable[..., str]]] = {
+_ELEMENTWISE: dict[str, Callable[[Unit, np.dtype], Callable[..., str]]] = {
     "add": lambda u, d: lambda a, b: f"({a} + {b})",
     "sub": lambda u, d: lambda a, b: f"({a} - {b})",
     "mul": lambda u, d: lambda a, b: f"({a} * {b})",
@@ -563,7 +562,7 @@ def _integer_pow(x: str, y: int, one: str) -> str:
     return acc if y > 0 else f"({one} / {acc})"
 
 
-def _convert(unit: _Unit, x: Ref, dtype: np.dtype) -> Ref:
+def _convert(unit: Unit, x: Ref, dtype: np.dtype) -> Ref:
     if x.dtype == dtype:
         return x
     c_type(dtype)
@@ -582,7 +581,7 @@ def _convert(unit: _Unit, x: Ref, dtype: np.dtype) -> Ref:
 
 
 # --- structured primitives --------------------------------------------------------------------------
-def _dot_general(unit: _Unit, lhs: Ref, rhs: Ref, params: dict, out_shape, out_dtype) -> Ref:
+def _dot_general(unit: Unit, lhs: Ref, rhs: Ref, params: dict, out_shape, out_dtype) -> Ref:
     (lc, rc), (lb, rb) = params["dimension_numbers"]
     lc, rc, lb, rb = (tuple(int(d) for d in ds) for ds in (lc, rc, lb, rb))
     lf = [d for d in range(len(lhs.shape)) if d not in lc and d not in lb]
@@ -648,7 +647,7 @@ def _dot_general(unit: _Unit, lhs: Ref, rhs: Ref, params: dict, out_shape, out_d
     return out
 
 
-def _reduce(unit: _Unit, x: Ref, axes: Sequence[int], out_shape, dtype, name: str) -> Ref:
+def _reduce(unit: Unit, x: Ref, axes: Sequence[int], out_shape, dtype, name: str) -> Ref:
     axes = tuple(int(a) for a in axes)
     if not axes and x.dtype == np.dtype(dtype):  # over no axes: the operand itself
         return x._replace(shape=tuple(out_shape))
@@ -692,7 +691,7 @@ def _reduce(unit: _Unit, x: Ref, axes: Sequence[int], out_shape, dtype, name: st
     return out
 
 
-def _gather(unit: _Unit, operand: Ref, indices: Ref, params: dict, out_shape) -> Ref:
+def _gather(unit: Unit, operand: Ref, indices: Ref, params: dict, out_shape) -> Ref:
     dn = params["dimension_numbers"]
     fill = "FILL" in str(params.get("mode")).upper()  # else clamped (CLIP, PROMISE_IN_BOUNDS)
     offset_dims = tuple(int(d) for d in dn.offset_dims)
@@ -748,7 +747,7 @@ def _gather(unit: _Unit, operand: Ref, indices: Ref, params: dict, out_shape) ->
     return out
 
 
-def _sort(unit: _Unit, operands: list[Ref], params: dict) -> list[Ref]:
+def _sort(unit: Unit, operands: list[Ref], params: dict) -> list[Ref]:
     dim, num_keys = int(params["dimension"]), int(params["num_keys"])
     shape = operands[0].shape
     n = shape[dim]
@@ -790,7 +789,7 @@ def _sort(unit: _Unit, operands: list[Ref], params: dict) -> list[Ref]:
     return outs
 
 
-def _lu(unit: _Unit, x: Ref, out_avals) -> list[Ref]:
+def _lu(unit: Unit, x: Ref, out_avals) -> list[Ref]:
     *batch, m, n = x.shape
     nb = int(np.prod(batch, dtype=np.int64))
     lu, piv, perm = (unit.array(a.shape, a.dtype) for a in out_avals)
@@ -806,7 +805,7 @@ def _lu(unit: _Unit, x: Ref, out_avals) -> list[Ref]:
     return [lu, piv, perm]
 
 
-def _triangular_solve(unit: _Unit, a: Ref, b: Ref, params: dict) -> Ref:
+def _triangular_solve(unit: Unit, a: Ref, b: Ref, params: dict) -> Ref:
     if params.get("conjugate_a") and np.iscomplexobj(np.zeros((), a.dtype)):
         raise NotImplementedError("c_codegen: triangular_solve of complex matrices")
     *batch, m, _ = a.shape
@@ -828,7 +827,7 @@ def _triangular_solve(unit: _Unit, a: Ref, b: Ref, params: dict) -> Ref:
     return out
 
 
-def _qr(unit: _Unit, x: Ref, params: dict, out_avals) -> list[Ref]:
+def _qr(unit: Unit, x: Ref, params: dict, out_avals) -> list[Ref]:
     if params.get("pivoting"):
         raise NotImplementedError("c_codegen: qr with pivoting")
     *batch, m, n = x.shape
@@ -854,7 +853,7 @@ def _closed(value: Any) -> tuple[Any, list[Any]]:
     return value, []
 
 
-def _read(unit: _Unit, env: dict, atom: Any) -> Ref:
+def _read(unit: Unit, env: dict, atom: Any) -> Ref:
     if isinstance(atom, jcore.Literal):
         dtype = np.dtype(atom.aval.dtype)
         value = np.asarray(atom.val, dtype)
@@ -878,7 +877,7 @@ def _live_equations(jaxpr: Any, needed: Sequence[bool]) -> list[tuple[Any, list[
 
 
 def _emit_jaxpr(
-    unit: _Unit, jaxpr: Any, consts: Sequence[Any], args: Sequence[Ref], needed: Sequence[bool] | None = None
+    unit: Unit, jaxpr: Any, consts: Sequence[Any], args: Sequence[Ref], needed: Sequence[bool] | None = None
 ) -> list[Ref | None]:
     """Emits the equations of a jaxpr applied to `args`; the references of its outputs (None for
     an output that is not `needed`)."""
@@ -898,15 +897,15 @@ def _emit_jaxpr(
     return [_read(unit, env, v) if n else None for v, n in zip(jaxpr.outvars, needed, strict=True)]
 
 
-def _shape_of(aval: Any) -> tuple[int, ...]:
+def shape_of(aval: Any) -> tuple[int, ...]:
     return tuple(int(s) for s in aval.shape)
 
 
-def _emit_equation(unit: _Unit, eqn: Any, ins: list[Ref], needed: list[bool]) -> list[Ref | None]:
+def _emit_equation(unit: Unit, eqn: Any, ins: list[Ref], needed: list[bool]) -> list[Ref | None]:
     """The C of one equation (calls inlined, computing their `needed` outputs only)."""
     name, params = eqn.primitive.name, eqn.params
     avals = [v.aval for v in eqn.outvars]
-    shape, dtype = (_shape_of(avals[0]), np.dtype(avals[0].dtype)) if avals else ((), None)
+    shape, dtype = (shape_of(avals[0]), np.dtype(avals[0].dtype)) if avals else ((), None)
     for aval in avals:
         c_type(aval.dtype, f"(the output of {name}) ")
 
@@ -927,7 +926,7 @@ def _emit_equation(unit: _Unit, eqn: Any, ins: list[Ref], needed: list[bool]) ->
 
     # identities and aliases
     if name in _ALIASES:
-        return [x._replace(shape=_shape_of(a)) for x, a in zip(ins, avals, strict=True)]
+        return [x._replace(shape=shape_of(a)) for x, a in zip(ins, avals, strict=True)]
     if name == "reduce_precision":
         if params["exponent_bits"] >= 11 and params["mantissa_bits"] >= 52:
             return [ins[0]]
@@ -990,7 +989,7 @@ def _emit_equation(unit: _Unit, eqn: Any, ins: list[Ref], needed: list[bool]) ->
         x, axis = ins[0], int(params["axis"])
         cuts = np.cumsum(params["sizes"])[:-1]
         parts = np.split(_index_grid(x.shape), cuts, axis=axis)
-        return [unit.gather_static(x, part, _shape_of(a)) for part, a in zip(parts, avals, strict=True)]
+        return [unit.gather_static(x, part, shape_of(a)) for part, a in zip(parts, avals, strict=True)]
     if name in ("concatenate", "stack"):
         out = unit.array(shape, dtype)
         positions = _index_grid(shape)
@@ -1030,14 +1029,14 @@ def _emit_equation(unit: _Unit, eqn: Any, ins: list[Ref], needed: list[bool]) ->
     raise NotImplementedError(f"c_codegen: primitive {name!r} is not supported (params {sorted(params)})")
 
 
-def _function(unit: _Unit, closed: Any, name: str, storage: str = "") -> str:
+def c_function(unit: Unit, closed: Any, name: str, storage: str = "") -> str:
     """The C function ``int name(const T *in0, ..., T *out0, ...)`` of a closed jaxpr."""
     jaxpr, consts = _closed(closed)
     args, params = [], []
     for k, var in enumerate(jaxpr.invars):
         ctype = c_type(var.aval.dtype, f"(input {k}) ")
         params.append(f"const {ctype} *in{k}")
-        args.append(Ref(f"in{k}", _shape_of(var.aval), np.dtype(var.aval.dtype)))
+        args.append(Ref(f"in{k}", shape_of(var.aval), np.dtype(var.aval.dtype)))
     for k, var in enumerate(jaxpr.outvars):
         params.append(f"{c_type(var.aval.dtype, f'(output {k}) ')} *out{k}")
     body_start = len(unit.body)
@@ -1053,63 +1052,7 @@ def _function(unit: _Unit, closed: Any, name: str, storage: str = "") -> str:
 def jaxpr_c_source(closed: Any, name: str) -> str:
     """A C99 translation unit with ``int name(const T *in0, ..., T *out0, ...)``: the closed
     jaxpr's inputs, then its outputs, as pointers to row-major arrays (returns 0)."""
-    unit = _Unit()
-    function = _function(unit, closed, name)
+    unit = Unit()
+    function = c_function(unit, closed, name)
     header = f"/* Generated by hexapod_mjx.runtime.c_codegen from a jaxpr: {name}. Do not edit. */"
     return unit.source(header, function)
-
-
-def tick_closed_jaxpr(params: xla_tick.TickParameters) -> tuple[Any, np.ndarray]:
-    """The jaxpr of `xla_tick.tick_function` in float64 (what the xla backend compiles) and the
-    initial carry."""
-    carry, unravel = xla_tick.initial_carry(params.ctrl)
-    inputs = np.zeros(native_tick.layout_size(native_tick.INPUT_LAYOUT))
-    with jax.enable_x64(True):
-        closed = jax.make_jaxpr(xla_tick.tick_function(params, unravel))(
-            jnp.asarray(carry), jnp.asarray(inputs)
-        )
-    return closed, np.asarray(carry, np.float64)
-
-
-def tick_c_source(params: xla_tick.TickParameters, parameters_sha256: str = "") -> str:
-    """The native tick as one C99 translation unit.
-
-    It exports ``int hexapod_tick(double *carry, const double *inputs, double *outputs)`` (the
-    carry updated in place; returns 0), ``hexapod_carry_size``, ``hexapod_input_size``,
-    ``hexapod_output_size``, ``hexapod_initial_carry`` (a robot standing in the home pose) and
-    ``hexapod_parameters_sha256`` (what the bundle says these parameters are; may be empty).
-    """
-    closed, carry = tick_closed_jaxpr(params)
-    sizes = [_shape_of(v.aval) for v in closed.jaxpr.invars] + [
-        _shape_of(v.aval) for v in closed.jaxpr.outvars
-    ]
-    expected = [carry.shape, (native_tick.layout_size(native_tick.INPUT_LAYOUT),), carry.shape]
-    expected.append((native_tick.layout_size(native_tick.OUTPUT_LAYOUT),))
-    if sizes != expected:
-        raise ValueError(f"c_codegen: the tick's signature is {sizes}, expected {expected}")
-    unit = _Unit()
-    impl = _function(unit, closed, "hexapod_tick_impl", storage="static ")
-    n = carry.size
-    initial = ", ".join(c_literal(v, np.float64) for v in carry)
-    exported = "\n".join(
-        [
-            f"const double hexapod_initial_carry[{n}] = {{{initial}}};",
-            f"const int hexapod_carry_size = {n};",
-            f"const int hexapod_input_size = {expected[1][0]};",
-            f"const int hexapod_output_size = {expected[3][0]};",
-            f'const char hexapod_parameters_sha256[] = "{parameters_sha256}";',
-            "",
-            "/* One walking tick: carry (in/out), inputs -> outputs. */",
-            "int hexapod_tick(double *carry, const double *inputs, double *outputs) {",
-            f"  double previous[{n}];",
-            "  memcpy(previous, carry, sizeof previous);",
-            "  return hexapod_tick_impl(previous, inputs, carry, outputs);",
-            "}",
-        ]
-    )
-    header = (
-        "/* The walking tick of hexapod-mjx, generated by hexapod_mjx.runtime.c_codegen from the jaxpr of\n"
-        " * runtime.xla_tick.tick_function (the controller, the policy and every parameter as constants).\n"
-        " * Do not edit: re-export the bundle. Compile without -ffast-math, with -ffp-contract=off. */"
-    )
-    return unit.source(header, impl + "\n\n" + exported)

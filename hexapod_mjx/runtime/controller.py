@@ -19,7 +19,7 @@ from hexapod_mjx import constants as C
 from hexapod_mjx.controllers import gait, residual, stand, walking
 from hexapod_mjx.runtime.bringup import Stage, StagePoint, residual_fade, stage_at
 from hexapod_mjx.runtime.bundle import Bundle
-from hexapod_mjx.runtime.hardware import READINGS_SIZE, Readings, readings_views
+from hexapod_mjx.runtime.hardware import READINGS_SIZE, Readings, SensorBuffer, readings_views
 from hexapod_mjx.runtime.policy import MlpPolicy
 
 TICK_BACKENDS = ("numpy", "xla", "native")
@@ -117,6 +117,17 @@ class RuntimeController:
             self.previous_joint = compiled.input["previous_joint"]
             self.previous_motor = compiled.input["previous_motor"]
             self.previous_joint[:], self.previous_motor[:] = self.home_joint, self.home_motor
+        # the loop's whole walking update in one call (native bundles exported with it)
+        self.compiled_update = None
+        self.ramped = False  # `update`: walking with the command ramp and the residual fade done
+        if tick_backend == "native" and self.compiled_tick.has_update:
+            self.compiled_update = self.compiled_tick
+
+    def sensor_buffer(self) -> SensorBuffer:
+        """The loop's sensor frame: its gyro and roll/pitch are ``readings``' (read in place), its
+        counts the compiled update's input (`compiled_update`) when there is one."""
+        counts = {} if self.compiled_update is None else {"counts": self.compiled_update.counts}
+        return SensorBuffer(gyro=self.readings.gyro, roll_pitch=self.readings.roll_pitch, **counts)
 
     @property
     def gait_phase(self) -> float:
@@ -179,6 +190,30 @@ class RuntimeController:
             self._walk(r, point, time)
         self.previous_joint[:], self.previous_motor[:] = r.joint_angle, r.motor_angle
         return self.current
+
+    def update(self, tick: int) -> np.ndarray | None:
+        """The whole update of a walking tick in one call of the native tick's compiled update
+        (`native_tick.NativeWalkingTick.update`), on the counts of `sensor_buffer`: the readings'
+        angles, their sensor margin, the walking tick, the clamped command. Returns the currents
+        (18,) (a view; the clamped command and the margin are in ``compiled_update.guarded``), or
+        None, having done nothing, outside the walking stage, on the first tick or without a
+        compiled update: then the loop converts the counts and calls `tick`."""
+        compiled = self.compiled_update
+        if compiled is None or self.first_tick:
+            return None
+        if not self.ramped:  # stage, progress and fade only rise; at WALK, 1 and 1 they stay
+            time = tick * self.dt
+            point = stage_at(time, self.bundle.bringup)
+            if point.stage != Stage.WALK:
+                return None
+            fade = residual_fade(time, self.bundle.bringup)
+            self.stage = point.stage
+            compiled.input["command_progress"][0], compiled.input["residual_fade"][0] = point.progress, fade
+            self.ramped = point.progress == 1.0 and fade == 1.0
+        current = compiled.update()  # also this tick's angles into previous_joint / previous_motor
+        self.action_clipped = compiled.action_clipped
+        self.info = compiled.info
+        return current
 
     def _walk_numpy(self, r: Readings, point: StagePoint, time: float) -> None:
         """The walking stage in NumPy: `walking.walking_step` with the policy's residual."""

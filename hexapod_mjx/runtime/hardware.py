@@ -4,7 +4,7 @@ Sensors in: joint encoder counts (absolute, 4096 per revolution, kinematic angle
 [theta1, theta2, theta3]), motor encoder counts (Hall, counted at the joint side, dynamic angles
 [theta1, theta2, vartheta3], eq. 4.3), the IMU (gyro, accelerometer, roll/pitch) and the E-stop
 input. Commands out: 18 motor currents (A) and drive enable/disable. The "hardware interfaces" of
-thesis 6.2.3 turn counts into angles: `joint_angles` / `motor_angles`.
+thesis 6.2.3 turn counts into angles: `encoder_angles` (`joint_angles` / `motor_angles`).
 
 A backend implements `Hardware`: `open`, `read` (fills a preallocated `SensorBuffer`, returns
 whether the frame is fresh), `write`, `enable`, `disable`, `close`. Backends here: `mujoco`
@@ -68,18 +68,38 @@ def readings_views(packed: np.ndarray) -> Readings:
 class SensorBuffer:
     """One sensor frame, preallocated and filled in place by `Hardware.read`.
 
+    ``counts`` packs the joint encoder counts, then the motor encoder counts (int32, (36,));
+    ``joint_counts`` and ``motor_counts`` are views of its halves, so one conversion
+    (`encoder_angles`, or the native tick's compiled update) turns both into angles.
     ``base_truth`` is the simulated torso pose (x, y, z, qw, qx, qy, qz) from simulator backends
     (for the sim-to-sim distance), NaN on hardware; the controller never reads it.
     """
 
-    joint_counts: np.ndarray = field(default_factory=lambda: np.zeros(C.NUM_JOINTS, np.int32))
-    motor_counts: np.ndarray = field(default_factory=lambda: np.zeros(C.NUM_JOINTS, np.int32))
+    counts: np.ndarray = field(default_factory=lambda: np.zeros(2 * C.NUM_JOINTS, np.int32))
     gyro: np.ndarray = field(default_factory=lambda: np.zeros(3))
     accelerometer: np.ndarray = field(default_factory=lambda: np.zeros(3))
     roll_pitch: np.ndarray = field(default_factory=lambda: np.zeros(2))
     base_truth: np.ndarray = field(default_factory=lambda: np.full(7, np.nan))
     estop: bool = False
     sequence: int = 0
+
+    def __post_init__(self) -> None:
+        c = self.counts
+        if c.shape != (2 * C.NUM_JOINTS,) or c.dtype != np.int32 or not c.flags.c_contiguous:
+            raise ValueError(
+                f"SensorBuffer.counts: shape {c.shape}, dtype {c.dtype}; allowed: a contiguous int32 "
+                f"vector of {2 * C.NUM_JOINTS} (joint encoders, then motor encoders)"
+            )
+
+    @property
+    def joint_counts(self) -> np.ndarray:
+        """Joint encoder counts (18,): a view of ``counts``."""
+        return self.counts[: C.NUM_JOINTS]
+
+    @property
+    def motor_counts(self) -> np.ndarray:
+        """Motor encoder counts (18,): a view of ``counts``."""
+        return self.counts[C.NUM_JOINTS :]
 
     def load(self, record: Any) -> None:
         """Copies the `SENSOR_ARRAYS` from a record with those fields (a log record, a UDP frame)."""
@@ -135,6 +155,21 @@ class Hardware(abc.ABC):
 def motor_counts_per_rev(robot: HexapodParams) -> float:
     """Motor encoder counts per joint-side revolution: Hall counts per motor turn times the gear."""
     return robot.sensor.motor_encoder_counts * robot.actuator.gear_ratio
+
+
+def count_resolution(robot: HexapodParams) -> np.ndarray:
+    """Radians per count (36,) of the packed counts (`SensorBuffer.counts`): the joint encoders',
+    then the motor encoders' at the joint side."""
+    joint = sensors.encoder_resolution(robot.sensor.joint_encoder_counts)
+    motor = sensors.encoder_resolution(motor_counts_per_rev(robot))
+    return np.repeat(np.array([joint, motor], dtype=np.float64), C.NUM_JOINTS)
+
+
+def encoder_angles(counts: Any, resolution: Any) -> Any:
+    """Packed encoder counts (`SensorBuffer.counts`) to the packed angles of `Readings`: joint
+    angles (kinematic), then motor angles (dynamic, joint side), in rad; `resolution` from
+    `count_resolution`. NumPy or JAX arrays (the native tick's compiled update traces this)."""
+    return counts * resolution
 
 
 def joint_angles(counts: np.ndarray, robot: HexapodParams, out: np.ndarray | None = None) -> np.ndarray:

@@ -2,9 +2,12 @@
 
 Each tick: read the hardware (`Hardware.read`), convert counts to angles, run the supervisor's
 checks, the controller (`RuntimeController.tick`) and the supervisor's command limit, write the
-currents, log the tick. Deadlines are absolute (start + k dt), so a late tick does not shift the
-ones after it; a tick that ends past its deadline counts as an overrun. Buffers are allocated
-before the loop and the garbage collector is frozen and disabled inside it.
+currents, log the tick. With a native bundle the update of each walking tick (conversion, the
+margin of the supervisor's one-pass check, the controller, the clamp) is one call of the
+compiled update (`RuntimeController.update`); the supervisor then only compares two numbers, and
+takes its per-check path when either is off. Deadlines are absolute (start + k dt), so a late
+tick does not shift the ones after it; a tick that ends past its deadline counts as an overrun.
+Buffers are allocated before the loop and the garbage collector is frozen and disabled inside it.
 
 `configure_realtime` asks for SCHED_FIFO, mlockall and CPU pinning (of every thread of the
 process, `pin_process`: the compiled tick backend's worker threads run beside the loop); each that
@@ -24,10 +27,17 @@ from typing import Any
 
 import numpy as np
 
+from hexapod_mjx import constants as C
 from hexapod_mjx import sensors
 from hexapod_mjx.runtime.bringup import Stage
 from hexapod_mjx.runtime.controller import RuntimeController
-from hexapod_mjx.runtime.hardware import Hardware, HardwareError, SensorBuffer, joint_angles, motor_angles
+from hexapod_mjx.runtime.hardware import (
+    Hardware,
+    HardwareError,
+    SensorBuffer,
+    count_resolution,
+    encoder_angles,
+)
 from hexapod_mjx.runtime.replay_backend import EndOfLogError
 from hexapod_mjx.runtime.safety import Fault, SafetyEvent, Supervisor
 from hexapod_mjx.runtime.tick_log import TickLog
@@ -97,6 +107,7 @@ class LoopResult:
     faults: int
     events: list[SafetyEvent] = field(default_factory=list)
     end: str = "time"
+    compiled_updates: int = 0  # ticks whose update was one call of the compiled update
 
 
 def _record(
@@ -147,6 +158,7 @@ def run_loop(
     after_fault_seconds: float = 0.1,
     estop: list[str] | None = None,
     spin_us: float = 0.0,
+    fused_update: bool = True,
 ) -> LoopResult:
     """Runs the controller on the hardware for up to `ticks` ticks.
 
@@ -166,6 +178,10 @@ def run_loop(
         (0: sleep the whole way). A core that never sleeps keeps its caches and, on a virtual
         machine, its vCPU; for a CPU reserved to the loop (under SCHED_FIFO the kernel's
         real-time throttling preempts a loop that spins most of each period).
+      fused_update: with a native bundle exported with it, run each walking tick's whole update
+        as one call of the compiled update (`RuntimeController.update`: the same functions as
+        the Python path, traced and generated into tick.c, bit-identical commands); False: the
+        Python path around the compiled tick (for comparison).
 
     Raises:
       ValueError: `spin_us` is negative or not finite.
@@ -194,9 +210,14 @@ def run_loop(
 
     supervisor = Supervisor(bundle.safety, robot, dt, on_event)
     readings = controller.readings  # packed (`hardware.READINGS_LAYOUT`): the compiled tick's inputs
-    buffer = SensorBuffer(gyro=readings.gyro, roll_pitch=readings.roll_pitch)  # read in place
-    command = np.zeros(18)
-    zero = np.zeros(18)
+    angles = controller.packed_readings[: 2 * C.NUM_JOINTS]  # joint, then motor angles
+    resolution = count_resolution(robot)
+    buffer = controller.sensor_buffer()  # IMU read into `readings` in place
+    compiled = controller.compiled_update if fused_update else None
+    guarded = compiled.guarded if compiled is not None else {}
+    # the command sent: where the compiled update writes it clamped, when there is one
+    command = guarded["command"] if compiled is not None else np.zeros(C.NUM_JOINTS)
+    zero = np.zeros(C.NUM_JOINTS)
     period = int(round(dt * 1e9))
     spin_ns = int(round(spin_us * 1e3))
     fault_tick = None
@@ -219,25 +240,28 @@ def run_loop(
             except HardwareError as e:
                 supervisor.trip(tick, now_s, Fault.HARDWARE, str(e))
             t_read = time.monotonic_ns()
-            joint_angles(buffer.joint_counts, robot, out=readings.joint_angle)
-            motor_angles(buffer.motor_counts, robot, out=readings.motor_angle)
+            if estop:
+                supervisor.trip(tick, now_s, Fault.ESTOP, f"E-stop: {estop[0]}")
+            # walking with the compiled update: readings, margin, tick and clamp in one call
+            fused = None if compiled is None or supervisor.tripped else controller.update(tick)
+            if fused is None:
+                np.copyto(angles, encoder_angles(buffer.counts, resolution))
+            else:
+                result.compiled_updates += 1
             if tick == 0:
                 if not fresh:
                     supervisor.trip(tick, now_s, Fault.STALE_SENSOR, "no sensor frame at start")
                 supervisor.check_start(tick, now_s, readings.joint_angle, readings.motor_angle)
                 if not supervisor.tripped:
                     hardware.enable()
-            if estop:
-                supervisor.trip(tick, now_s, Fault.ESTOP, f"E-stop: {estop[0]}")
-            supervisor.check_sensors(
-                tick,
-                now_s,
-                fresh,
-                buffer.estop,
-                controller.packed_readings,
-            )
-            current = zero if supervisor.tripped else controller.tick(tick, readings)
-            clamped = supervisor.limit_command(tick, now_s, current, command)
+            margin = None if fused is None else guarded["sensor_margin"][0]
+            supervisor.check_sensors(tick, now_s, fresh, buffer.estop, controller.packed_readings, margin)
+            if supervisor.tripped:
+                current = zero
+            else:
+                current = controller.tick(tick, readings) if fused is None else fused
+            peak = None if fused is None else guarded["current_peak"][0]
+            clamped = supervisor.limit_command(tick, now_s, current, command, peak)
             if supervisor.tripped and fault_tick is None:
                 fault_tick = tick
                 hardware.disable()
@@ -317,6 +341,7 @@ def summary(result: LoopResult, controller: RuntimeController, paced: bool) -> d
         "end": result.end,
         "paced": paced,
         "overruns": result.overruns,
+        "compiled_update_ticks": result.compiled_updates,
         "tick_compute_us_p50": percentile_us(compute, 50),
         "tick_compute_us_p99": percentile_us(compute, 99),
         "tick_compute_us_max": float(compute.max() / 1e3) if n else float("nan"),

@@ -1,19 +1,23 @@
 """The walking tick as native code: the optional ``tick_backend="native"`` of the runtime (NumPy only).
 
-The bundle's ``tick.c`` is C generated mechanically by `runtime.c_codegen` from the jaxpr of the
-function the xla backend compiles (`xla_tick.tick_function`: the walking controller, the policy,
-every parameter closed over), so the control law still has one source. This module compiles that
-file once with the system C compiler into a shared library, loads it with `ctypes` and calls it
-once per walking tick on preallocated NumPy buffers::
+The bundle's ``tick.c`` is C generated mechanically (`runtime.tick_source`, `runtime.c_codegen`)
+from the jaxpr of the function the xla backend compiles (`xla_tick.tick_function`: the walking
+controller, the policy, every parameter closed over), so the control law still has one source.
+This module compiles that file once with the system C compiler into a shared library, loads it
+with `ctypes` and calls it once per walking tick on preallocated NumPy buffers::
 
     hexapod_tick(carry (N,) in/out, inputs (79,), outputs (117,))      all float64
+    hexapod_update(carry, counts (36,) int32, inputs, outputs, guard (20,))
 
-The packed layouts (`INPUT_LAYOUT`, `OUTPUT_LAYOUT`) are defined here, without JAX, and shared with
-`xla_tick`. Compiler: ``cc`` (or ``$CC``) with `FLAGS`: ``-O2`` without ``-ffast-math`` and with
-``-ffp-contract=off`` (every operation rounded as written, NaNs propagated) and without
-``-march=native`` (the same code on every machine of one architecture). Libraries are cached in
-``~/.cache/hexapod-mjx/native`` (or ``$HEXAPOD_NATIVE_CACHE``) under the sha256 of the source, the
-compiler's version and the flags, so a second start does not compile again.
+``hexapod_update`` (`NativeWalkingTick.update`) is the runtime loop's whole walking update in one
+call: encoder counts to angles, the sensor margin, the tick, the current clamp (`tick_source`).
+
+The packed layouts (`INPUT_LAYOUT`, `OUTPUT_LAYOUT`, `GUARD_LAYOUT`) are defined here, without JAX,
+and shared with `xla_tick`. Compiler: ``cc`` (or ``$CC``) with `FLAGS`: ``-O2`` without
+``-ffast-math`` and with ``-ffp-contract=off`` (every operation rounded as written, NaNs propagated)
+and without ``-march=native`` (the same code on every machine of one architecture). Libraries are
+cached in ``~/.cache/hexapod-mjx/native`` (or ``$HEXAPOD_NATIVE_CACHE``) under the sha256 of the
+source, the compiler's version and the flags, so a second start does not compile again.
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ from hexapod_mjx.runtime.hardware import READINGS_LAYOUT, READINGS_SIZE, reading
 
 FLAGS = ("-std=c99", "-O2", "-fno-fast-math", "-ffp-contract=off", "-shared", "-fPIC")
 SYMBOL = "hexapod_tick"
+UPDATE_SYMBOL = "hexapod_update"
 PARAMETERS_PATTERN = re.compile(r'hexapod_parameters_sha256\[\] = "([0-9a-f]*)";')
 
 # (name, size) of each slice of the packed input vector, in order.
@@ -59,6 +64,14 @@ OUTPUT_LAYOUT: tuple[tuple[str, int], ...] = (
     ("height", 1),
     ("wrench", 6),
     ("ik_reachable", C.NUM_LEGS),
+)
+
+
+# (name, size) of each slice of the guard vector of the compiled update (`NativeWalkingTick.update`).
+GUARD_LAYOUT: tuple[tuple[str, int], ...] = (
+    ("command", C.NUM_JOINTS),  # `safety.limited_current` of the current: what the loop sends
+    ("sensor_margin", 1),  # `safety.sensor_margin` of the readings (<= 0: every sensor check passes)
+    ("current_peak", 1),  # max |current| (<= the current limit: no clamp)
 )
 
 
@@ -199,7 +212,7 @@ class NativeWalkingTick(TickBuffers):
     machine (`build_library`).
 
     Args:
-      source: the C source from `c_codegen.tick_c_source` (a bundle's ``tick.c``).
+      source: the C source from `tick_source.tick_c_source` (a bundle's ``tick.c``).
     """
 
     def __init__(self, source: str) -> None:
@@ -223,10 +236,47 @@ class NativeWalkingTick(TickBuffers):
         self._tick.argtypes = (pointer, pointer, pointer)
         self._tick.restype = ctypes.c_int
         self._arguments = tuple(a.ctypes.data_as(pointer) for a in (self.carry, self.inputs, self.outputs))
+        # the loop's whole walking update (`tick_source`), in sources generated with safety limits
+        self.counts = np.zeros(2 * C.NUM_JOINTS, np.int32)  # packed encoder counts (`SensorBuffer.counts`)
+        self.guard = np.zeros(layout_size(GUARD_LAYOUT))
+        self.guarded = {name: self.guard[s] for name, s in layout_slices(GUARD_LAYOUT).items()}
+        self.has_update = hasattr(self.library, UPDATE_SYMBOL)
+        if self.has_update:
+            guard_size = ctypes.c_int.in_dll(self.library, "hexapod_guard_size").value
+            if guard_size != self.guard.size:
+                raise ValueError(
+                    f"native tick: the library's hexapod_guard_size = {guard_size}, this runtime's "
+                    f"layout has {self.guard.size} (re-export the bundle)"
+                )
+            self._update = getattr(self.library, UPDATE_SYMBOL)
+            counts_pointer = ctypes.POINTER(ctypes.c_int32)
+            self._update.argtypes = (pointer, counts_pointer, pointer, pointer, pointer)
+            self._update.restype = ctypes.c_int
+            self._update_arguments = (
+                self._arguments[0],
+                self.counts.ctypes.data_as(counts_pointer),
+                *self._arguments[1:],
+                self.guard.ctypes.data_as(pointer),
+            )
 
     def step(self) -> np.ndarray:
         """One walking tick on `inputs`; returns the currents (18,) (a view of `outputs`)."""
         status = self._tick(*self._arguments)
         if status != 0:
             raise RuntimeError(f"native tick: {SYMBOL} returned {status}")
+        return self.current
+
+    def update(self) -> np.ndarray:
+        """The loop's whole walking update (`tick_source`) on `counts` and the other `inputs`:
+        the readings' angles from the counts, `step`, the guard values (`GUARD_LAYOUT`), this
+        tick's angles as the next one's previous angles. Returns the currents (18,) (a view).
+
+        Raises:
+          RuntimeError: the bundle's tick.c was generated without it (re-export the bundle).
+        """
+        if not self.has_update:
+            raise RuntimeError(f"native tick: this tick.c has no {UPDATE_SYMBOL} (re-export the bundle)")
+        status = self._update(*self._update_arguments)
+        if status != 0:
+            raise RuntimeError(f"native tick: {UPDATE_SYMBOL} returned {status}")
         return self.current

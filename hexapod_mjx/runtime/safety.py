@@ -106,13 +106,69 @@ def deflection_matrix() -> np.ndarray:
     return kinematics.dynamic_angles(unit).reshape(C.NUM_JOINTS, C.NUM_JOINTS).T
 
 
-class Supervisor:
-    """Per-tick safety checks with latched faults (preallocated; no allocation in `check`).
+class SensorBounds(NamedTuple):
+    """The one-pass sensor check (`sensor_margin`): a linear map of the packed readings
+    (`hardware.READINGS_LAYOUT`) to the joint angles, spring deflections, gyro and roll/pitch, and
+    the box each must stay in (``center`` +- ``half_width``, less `_GUARD`)."""
 
-    Every tick first checks all sensor bounds at once (`check_sensors`): one matrix product maps
-    the packed readings to the joint angles, spring deflections, gyro and roll/pitch, each
-    compared with its bound; only a tick outside them (or non-finite) takes the per-check path
-    that finds and names the fault.
+    matrix: np.ndarray  # (41, 41)
+    center: np.ndarray  # (41,)
+    half_width: np.ndarray  # (41,)
+
+
+def safety_range(limits: SafetyLimits, robot: HexapodParams) -> tuple[np.ndarray, np.ndarray]:
+    """(lower, upper) (18,) safety range of each joint: the hard stops less the margin (6.2.3)."""
+    lower = np.tile(robot.joint_lower, C.NUM_LEGS) + limits.joint_margin
+    upper = np.tile(robot.joint_upper, C.NUM_LEGS) - limits.joint_margin
+    return lower, upper
+
+
+def sensor_bounds(limits: SafetyLimits, robot: HexapodParams) -> SensorBounds:
+    """The bounds of `sensor_margin` for these limits: the joint safety ranges (`safety_range`),
+    the cable-break deflection (eq. 4.14), a finite gyro, the tilt."""
+    n = C.NUM_JOINTS
+    lower, upper = safety_range(limits, robot)
+    matrix = np.zeros((READINGS_SIZE, READINGS_SIZE))  # rows: joints, deflections, gyro, roll/pitch
+    matrix[:n, :n] = np.eye(n)
+    matrix[n : 2 * n, :n], matrix[n : 2 * n, n : 2 * n] = deflection_matrix(), -np.eye(n)
+    matrix[2 * n :, 2 * n :] = np.eye(READINGS_SIZE - 2 * n)
+    center = np.concatenate([0.5 * (lower + upper), np.zeros(READINGS_SIZE - n)])
+    half_width = (
+        np.concatenate(
+            [
+                0.5 * (upper - lower),
+                np.full(n, limits.cable_break_deflection),
+                np.full(3, np.finfo(float).max),  # the gyro: finite only
+                np.full(2, limits.tilt),
+            ]
+        )
+        - _GUARD
+    )
+    return SensorBounds(matrix, center, half_width)
+
+
+def sensor_margin(bounds: SensorBounds, readings: Any, xp: Any = np) -> Any:
+    """max_i (|M r - c|_i - w_i) over the packed readings r: <= 0 when every joint is inside its
+    safety range, every spring deflection (eq. 4.14) below the cable-break bound, the gyro
+    finite and the tilt below its limit; NaN when a reading is NaN. NumPy or JAX (the native
+    tick's compiled update traces this)."""
+    return (xp.abs(bounds.matrix @ readings - bounds.center) - bounds.half_width).max()
+
+
+def limited_current(current: Any, current_limit: float, xp: Any = np) -> tuple[Any, Any]:
+    """The current clamp: (`current` clipped to +-`current_limit`, max |current|; NaN when a
+    current is NaN). NumPy or JAX (the native tick's compiled update traces this)."""
+    return xp.minimum(xp.maximum(current, -current_limit), current_limit), xp.abs(current).max()
+
+
+class Supervisor:
+    """Per-tick safety checks with latched faults.
+
+    Every tick first checks all sensor bounds at once (`check_sensors`, `sensor_margin`: one
+    matrix product maps the packed readings to the joint angles, spring deflections, gyro and
+    roll/pitch, each compared with its bound); only a tick outside them (or non-finite) takes the
+    per-check path that finds and names the fault. With the native tick's compiled update the
+    margin and the clamp (`limited_current`) come computed, from the same functions traced.
 
     Args:
       limits: the thresholds.
@@ -124,34 +180,14 @@ class Supervisor:
     def __init__(self, limits: SafetyLimits, robot: HexapodParams, control_dt: float, report: Any) -> None:
         self.limits = limits
         self.report = report
-        self.lower = np.tile(robot.joint_lower, C.NUM_LEGS) + limits.joint_margin
-        self.upper = np.tile(robot.joint_upper, C.NUM_LEGS) - limits.joint_margin
+        self.lower, self.upper = safety_range(limits, robot)
         self.current_limit = float(robot.actuator.current_limit)
         self.stale_ticks_allowed = int(np.floor(limits.stale_timeout / control_dt + 1e-9))
         self.faults = Fault.NONE
         self.stale_ticks = 0
         self.clamping = False
         self.deflection = np.zeros(C.NUM_JOINTS)
-        n = C.NUM_JOINTS
-        bounds = np.zeros((READINGS_SIZE, READINGS_SIZE))  # rows: joints, deflections, gyro, roll/pitch
-        bounds[:n, :n] = np.eye(n)
-        bounds[n : 2 * n, :n], bounds[n : 2 * n, n : 2 * n] = deflection_matrix(), -np.eye(n)
-        bounds[2 * n :, 2 * n :] = np.eye(READINGS_SIZE - 2 * n)
-        self._bounds = bounds
-        self._center = np.concatenate([0.5 * (self.lower + self.upper), np.zeros(READINGS_SIZE - n)])
-        self._half_width = (
-            np.concatenate(
-                [
-                    0.5 * (self.upper - self.lower),
-                    np.full(n, limits.cable_break_deflection),
-                    np.full(3, np.finfo(float).max),  # the gyro: finite only
-                    np.full(2, limits.tilt),
-                ]
-            )
-            - _GUARD
-        )
-        self._margin = np.zeros(READINGS_SIZE)
-        self._magnitude = np.zeros(n)
+        self.bounds = sensor_bounds(limits, robot)
 
     @property
     def tripped(self) -> bool:
@@ -191,9 +227,11 @@ class Supervisor:
         fresh: bool,
         estop: bool,
         readings: np.ndarray,
+        margin: float | None = None,
     ) -> None:
         """The checks on one tick's readings, packed (`hardware.READINGS_LAYOUT`); latches faults
-        (see `Fault`)."""
+        (see `Fault`). `margin`: their `sensor_margin` when the native tick's compiled update has
+        computed it already (None: computed here)."""
         if estop:
             self.trip(tick, time, Fault.ESTOP, "E-stop pressed (hardware input)")
         self.stale_ticks = 0 if fresh else self.stale_ticks + 1
@@ -205,12 +243,9 @@ class Supervisor:
                 f"watchdog: no fresh sensor frame for {self.stale_ticks} ticks "
                 f"(allowed {self.stale_ticks_allowed}, {self.limits.stale_timeout} s)",
             )
-        margin = self._margin
-        np.matmul(self._bounds, readings, out=margin)
-        np.subtract(margin, self._center, out=margin)
-        np.abs(margin, out=margin)
-        np.subtract(margin, self._half_width, out=margin)
-        if margin.max() <= 0.0:  # False for NaN
+        if margin is None:
+            margin = sensor_margin(self.bounds, readings)
+        if margin <= 0.0:  # False for NaN
             return
         self._check_each(tick, time, *readings_views(readings))
 
@@ -255,12 +290,20 @@ class Supervisor:
             axis = ("roll", "pitch")[int(np.argmax(tilt))]
             self.trip(tick, time, Fault.TILT, f"{axis} {tilt.max():.3f} rad beyond {self.limits.tilt} rad")
 
-    def limit_command(self, tick: int, time: float, current: Any, out: Any) -> bool:
+    def limit_command(
+        self, tick: int, time: float, current: Any, out: Any, peak: float | None = None
+    ) -> bool:
         """Writes the command to send into `out`: zero once tripped, else `current` clamped to the
-        amplifier limit. A non-finite command trips the supervisor. Returns True when it clamped."""
-        np.abs(current, out=self._magnitude)
-        if self._magnitude.max() <= self.current_limit and not self.tripped:  # False for NaN
-            out[:] = current
+        amplifier limit (`limited_current`). A non-finite command trips the supervisor. Returns
+        True when it clamped.
+
+        `peak`: max |current| from the native tick's compiled update, which has then written
+        `current` clamped into `out` already (None: both are done here)."""
+        if peak is None:
+            limited, peak = limited_current(current, self.current_limit)
+            if peak <= self.current_limit and not self.tripped:  # False for NaN
+                out[:] = limited
+        if peak <= self.current_limit and not self.tripped:
             self.clamping = False
             return False
         if not np.all(np.isfinite(current)):
@@ -274,7 +317,7 @@ class Supervisor:
         if self.tripped:
             out[:] = 0.0
             return False
-        np.clip(current, -self.current_limit, self.current_limit, out=out)
+        out[:] = limited_current(current, self.current_limit)[0]
         clamped = bool(np.any(out != current))
         if clamped and not self.clamping:
             j = int(np.argmax(np.abs(current)))
