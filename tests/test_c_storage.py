@@ -44,8 +44,8 @@ def tick_body(tmp_path_factory):
         B.export_bundle(tmp_path_factory.mktemp("bundle") / "b", default_controller_file(), native_tick=True)
     finally:
         c_storage.share_storage = original
-    (body,) = captured
-    return body
+    assert len(captured) == 3  # hexapod_tick_impl, then the update's readings and clamp
+    return captured[0]
 
 
 def _overlap(a: tuple[int, int], b: tuple[int, int]) -> bool:
