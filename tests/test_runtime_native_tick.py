@@ -227,7 +227,7 @@ def test_tricky_primitives_equal_jax(native_cache):
 
 
 def test_weights_read_as_float32_give_the_same_bits(both, monkeypatch):
-    """The policy's weight matrices are read from float32 copies (`_Unit.narrow`: half the memory
+    """The policy's weight matrices are read from float32 copies (`c_codegen.Unit.narrow`: half the memory
     per tick); every weight is a float32 (the ONNX export's), so the currents and actions are
     bit-identical to the tick that reads them as float64."""
     from hexapod_mjx.runtime import xla_tick

@@ -243,8 +243,8 @@ def run_loop(
             if estop:
                 supervisor.trip(tick, now_s, Fault.ESTOP, f"E-stop: {estop[0]}")
             # walking with the compiled update: readings, margin, tick and clamp in one call
-            fused = None if compiled is None or supervisor.tripped else controller.update(tick)
-            if fused is None:
+            update_current = None if compiled is None or supervisor.tripped else controller.update(tick)
+            if update_current is None:
                 np.copyto(angles, encoder_angles(buffer.counts, resolution))
             else:
                 result.compiled_updates += 1
@@ -254,13 +254,13 @@ def run_loop(
                 supervisor.check_start(tick, now_s, readings.joint_angle, readings.motor_angle)
                 if not supervisor.tripped:
                     hardware.enable()
-            margin = None if fused is None else guarded["sensor_margin"][0]
+            margin = None if update_current is None else guarded["sensor_margin"][0]
             supervisor.check_sensors(tick, now_s, fresh, buffer.estop, controller.packed_readings, margin)
             if supervisor.tripped:
                 current = zero
             else:
-                current = controller.tick(tick, readings) if fused is None else fused
-            peak = None if fused is None else guarded["current_peak"][0]
+                current = controller.tick(tick, readings) if update_current is None else update_current
+            peak = None if update_current is None else guarded["current_peak"][0]
             clamped = supervisor.limit_command(tick, now_s, current, command, peak)
             if supervisor.tripped and fault_tick is None:
                 fault_tick = tick

@@ -299,11 +299,12 @@ class Supervisor:
 
         `peak`: max |current| from the native tick's compiled update, which has then written
         `current` clamped into `out` already (None: both are done here)."""
+        limited = out  # the compiled update's clamp, or computed here:
         if peak is None:
             limited, peak = limited_current(current, self.current_limit)
-            if peak <= self.current_limit and not self.tripped:  # False for NaN
+        if peak <= self.current_limit and not self.tripped:  # False for NaN
+            if limited is not out:
                 out[:] = limited
-        if peak <= self.current_limit and not self.tripped:
             self.clamping = False
             return False
         if not np.all(np.isfinite(current)):
@@ -317,7 +318,8 @@ class Supervisor:
         if self.tripped:
             out[:] = 0.0
             return False
-        out[:] = limited_current(current, self.current_limit)[0]
+        if limited is not out:
+            out[:] = limited
         clamped = bool(np.any(out != current))
         if clamped and not self.clamping:
             j = int(np.argmax(np.abs(current)))
