@@ -226,6 +226,38 @@ def test_tricky_primitives_equal_jax(native_cache):
             np.testing.assert_array_equal(got, want, err_msg=f"output {k}")
 
 
+def _products(w, x, v, m):
+    return x @ w, jnp.einsum("bk,bkr->br", v, m)
+
+
+def test_the_blocked_products_sum_each_output_in_the_order_of_k(native_cache):
+    """The matrix products whose right-hand rows are contiguous (the policy's layers) sum each
+    output in blocks of registers (`c_codegen.UNROLL`, a remainder block when it does not divide
+    the width): bit for bit the plain sum over k in order, written here in NumPy, for widths
+    that are and are not multiples of the block, one group and batched groups."""
+    rng = np.random.default_rng(4)
+    w = rng.standard_normal((37, 2 * c_codegen.UNROLL + 3))  # a remainder block of 3
+    x = rng.standard_normal((3, 37))
+    v, m = rng.standard_normal((2, 5)), rng.standard_normal((2, 5, c_codegen.UNROLL))
+    x[0, 4], w[6, 2] = np.nan, -np.inf  # propagate to their row and column only
+    closed = jax.make_jaxpr(_products)(w, x, v, m)
+    source = c_codegen.jaxpr_c_source(closed, "products")
+    assert source.count("s0 = 0") == 3 + 1  # blocks: two full and a remainder, then one
+    library = native_tick.load_library(source)
+    outs = [np.zeros(o.aval.shape) for o in closed.jaxpr.outvars]
+    ins = [np.ascontiguousarray(a) for a in (w, x, v, m)]
+    assert library.products(*(ctypes.c_void_p(a.ctypes.data) for a in (*ins, *outs))) == 0
+    plain = np.zeros((3, w.shape[1])), np.zeros((2, c_codegen.UNROLL))
+    for k in range(w.shape[0]):
+        plain[0][:] = plain[0] + x[:, k : k + 1] * w[k]
+    for k in range(v.shape[1]):
+        plain[1][:] = plain[1] + v[:, k : k + 1] * m[:, k]
+    for got, want in zip(outs, plain, strict=True):
+        np.testing.assert_array_equal(got, want)
+    assert np.isnan(outs[0][0]).all() and not np.isfinite(outs[0][:, 2]).any()
+    assert np.isfinite(outs[0][1:, 3:]).all() and np.isfinite(outs[1]).all()
+
+
 def test_weights_read_as_float32_give_the_same_bits(both, monkeypatch):
     """The policy's weight matrices are read from float32 copies (`c_codegen.Unit.narrow`: half the memory
     per tick); every weight is a float32 (the ONNX export's), so the currents and actions are

@@ -22,7 +22,8 @@ stays on the normal scheduler). With the xla backend the process runs JAX's CPU 
 the calling thread (`xla_tick.prefer_inline_execution`, as ``hexapod run`` does). After each
 native run (normal scheduler), the generated tick alone is timed again on one fixed snapshot of
 its inputs and state, paced the same way (``fixed_tick_us_*``): the same work every tick, so its
-tail is the machine's, the floor under the loop's.
+tail is the machine's, the floor under the loop's. Before the runs, ``machine_gaps`` counts the
+machine's own interruptions of a busy loop on the pinned CPU (`machine_gaps`).
 
 ``sim2sim``: the bundle walks on the `mujoco` backend in-process and over `udp` against
 ``hexapod hw-sim`` in another process, one run per seed, against `eval.walk.walk_rollout` in MJX
@@ -87,6 +88,45 @@ def _machine() -> dict[str, Any]:
         "cpu_model": cpu_model(),
         "python": platform.python_version(),
         "versions": versions,
+    }
+
+
+def machine_gaps(
+    seconds: float = 2.0, bins_us: tuple[float, ...] = (10.0, 20.0, 50.0, 100.0)
+) -> dict[str, Any]:
+    """The machine's own interruptions of a busy loop on this CPU: a loop that only reads
+    `time.monotonic_ns` for `seconds` (about 0.1 us an iteration) and counts the steps longer
+    than each of `bins_us` (interrupts, the hypervisor, other tasks), per second, with the
+    fraction of the time they took. A tick of W us is hit by one of rate x W x 1e-6 on average:
+    the part of a p99 that no code can remove."""
+    threshold = int(bins_us[0] * 1e3)
+    gaps: list[int] = []
+    now = time.monotonic_ns
+    gc.collect()
+    gc.disable()
+    try:
+        previous = start = now()
+        end = start + int(seconds * 1e9)
+        while previous < end:
+            t = now()
+            if t - previous > threshold:
+                gaps.append(t - previous)
+            previous = t
+    finally:
+        gc.enable()
+    elapsed, taken = (previous - start) / 1e9, np.asarray(gaps, np.int64)
+    edges = [*bins_us, float("inf")]
+    counts = {
+        f"{lo:g}-{hi:g}us" if hi != float("inf") else f"over_{lo:g}us": int(
+            ((taken >= lo * 1e3) & (taken < hi * 1e3)).sum()
+        )
+        for lo, hi in zip(edges[:-1], edges[1:], strict=True)
+    }
+    return {
+        "seconds": round(elapsed, 3),
+        "gaps_per_s": {k: round(v / elapsed, 1) for k, v in counts.items()},
+        "time_lost": round(float(taken.sum()) / 1e9 / elapsed, 5),
+        "max_gap_us": float(taken.max() / 1e3) if len(taken) else 0.0,
     }
 
 
@@ -287,6 +327,7 @@ def tick_benchmark(
         "machine": _machine(),
         "pinned_cpu": cpu,
         "fifo_priority": priority,
+        "machine_gaps": machine_gaps(),
         "runs": [],
     }
     with tempfile.TemporaryDirectory() as tmp:

@@ -41,7 +41,8 @@ from jax.extend import core as jcore
 
 from hexapod_mjx.runtime import c_storage
 
-UNROLL = 8  # copies of at most this many elements are written out, larger ones loop over a table
+UNROLL = 8  # copies of at most this many elements are written out, larger ones loop over a table;
+# a matrix product sums this many outputs at once, in registers
 NARROW_MIN = 1024  # constant matrices of at least this many elements are read as float32 where exact
 
 _C_TYPES = {
@@ -618,23 +619,28 @@ def _dot_general(unit: Unit, lhs: Ref, rhs: Ref, params: dict, out_shape, out_dt
         rterm = f"{rhs.expr}[rb + {unit.table(rk)}[k]]"
     rows = rt - rt[:, :, :1]  # rhs offsets along its free dimensions
     if nr >= UNROLL and np.array_equal(rows, np.broadcast_to(np.arange(nr), rows.shape)):
-        # the rhs's free part is contiguous: loop over it innermost (contiguous, vectorizable); each
-        # output element still sums its products in the order of k, so the result is the same
+        # the rhs's free part is contiguous: outputs in blocks of UNROLL, each block's sums kept in
+        # registers over k, their weights read contiguously (vectorizable); each output element
+        # still sums its products in the order of k, so the result is the same as the plain loop's
         groups = nb * nl
         lgt = unit.table(lt[:, :, 0].ravel())
         rgt = unit.table(np.repeat(rt[:, 0, 0], nl))
+        narrow = unit.narrow(rhs)  # a weight matrix in float32 (exact): half the memory to stream
+        weights, offsets = f"{narrow or rhs.expr} + rb", unit.table(rk)
+        element = "float" if narrow else acc
         unit.emit(f"for (int g = 0; g < {groups}; g++) {{")
         unit.emit(f"  {acc} *o = {out.expr} + g * {nr};")
         unit.emit(f"  int lb = {lgt}[g], rb = {rgt}[g];")
-        unit.emit(f"  for (int r = 0; r < {nr}; r++) o[r] = 0;")
-        unit.emit(f"  for (int k = 0; k < {nk}; k++) {{")
-        unit.emit(f"    {acc} l = {lterm};")
-        narrow = unit.narrow(rhs)  # a weight matrix in float32 (exact): half the memory to stream
-        unit.emit(
-            f"    const {'float' if narrow else acc} *row = {narrow or rhs.expr} + rb + {unit.table(rk)}[k];"
-        )
-        unit.emit(f"    for (int r = 0; r < {nr}; r++) o[r] += l * row[r];")
-        unit.emit("  }")
+        for start in range(0, nr, UNROLL):
+            block = min(UNROLL, nr - start)
+            sums = [f"s{j}" for j in range(block)]
+            unit.emit(f"  {{ {acc} {', '.join(f'{s} = 0' for s in sums)};")
+            unit.emit(f"    for (int k = 0; k < {nk}; k++) {{")
+            unit.emit(f"      {acc} l = {lterm};")
+            unit.emit(f"      const {element} *row = {weights} + {offsets}[k] + {start};")
+            unit.emit("      " + " ".join(f"{s} += l * row[{j}];" for j, s in enumerate(sums)))
+            unit.emit("    }")
+            unit.emit("    " + " ".join(f"o[{start + j}] = {s};" for j, s in enumerate(sums)) + " }")
         unit.emit("}")
         return out
     lbt, rbt = unit.table(lbase), unit.table(rbase)
