@@ -106,13 +106,14 @@ def air():
 
     theta0 = jnp.asarray(AIR_THETA)
     start = time.perf_counter()
-    (value, saturated), grad = jax.jit(jax.value_and_grad(objective, has_aux=True))(theta0)
+    value_and_grad = jax.jit(jax.value_and_grad(objective, has_aux=True))
+    (value, saturated), grad = value_and_grad(theta0)
     grad = np.asarray(grad)
     grad_s = time.perf_counter() - start
     steps = FD_STEP * AIR_THETA
     points = [theta0.at[i].add(s * steps[i]) for i in range(len(AIR_NAMES)) for s in (1.0, -1.0)]
-    start = time.perf_counter()
-    values = np.asarray(jax.jit(jax.vmap(lambda th: objective(th)[0]))(jnp.stack(points)))
+    start = time.perf_counter()  # the same compiled program's values: no second compilation
+    values = np.array([float(value_and_grad(point)[0][0]) for point in points])
     fd = (values[0::2] - values[1::2]) / (2 * steps)
     print(
         f"air: J = {float(value):.6g} rad^2; grad compile+run {grad_s:.0f} s, "
@@ -164,12 +165,13 @@ def ground():
         return objective.mean_loss(u, starts, truncate=True)[0]
 
     start = time.perf_counter()
-    grad = np.asarray(jax.jit(jax.grad(value))(u0))
+    value_and_grad = jax.jit(jax.value_and_grad(value))
+    grad = np.asarray(value_and_grad(u0)[1])
     grad_s = time.perf_counter() - start
     index = [space.labels().index(n) for n in GROUND_CHECKED]
     eye = np.eye(len(u0))[index]
     points = jnp.concatenate([u0 + GROUND_FD_STEP * eye, u0 - GROUND_FD_STEP * eye])
-    values = np.asarray(jax.jit(jax.vmap(value))(points))
+    values = np.array([float(value_and_grad(point)[0]) for point in points])  # no second compilation
     fd = (values[: len(index)] - values[len(index) :]) / (2 * GROUND_FD_STEP)
     print(f"ground: grad compile+run {grad_s:.0f} s")
     for name, g, f in zip(GROUND_CHECKED, grad[index], fd, strict=True):
