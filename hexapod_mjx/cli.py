@@ -103,6 +103,11 @@ def unit_fraction_arg(text: str) -> float:
     return _float_arg(text, lambda v: 0 < v <= 1, "in (0, 1]")
 
 
+def probability_arg(text: str) -> float:
+    """Parses a finite number in [0, 1) (a probability short of certainty)."""
+    return _float_arg(text, lambda v: 0 <= v < 1, "in [0, 1)")
+
+
 # --- info ----------------------------------------------------------------------------------------
 def joint_resonances(params: HexapodParams) -> list[dict[str, float]]:
     """Undamped resonance of each joint of a leg in the air (body welded), other joints locked.

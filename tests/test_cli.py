@@ -106,6 +106,28 @@ def test_bench_rejects_bad_seconds(bad, capsys):
     assert "argument --seconds" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(
+    "bad, says",
+    [
+        ("1", "in [0, 1)"),
+        ("1.5", "in [0, 1)"),
+        ("-0.1", "in [0, 1)"),
+        ("nan", "in [0, 1)"),
+        ("lossy", "not a number"),
+    ],
+)
+def test_hw_sim_rejects_a_loss_outside_0_to_1(bad, says, capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["hw-sim", "--loss", bad])
+    err = capsys.readouterr().err
+    assert "argument --loss" in err and repr(bad) in err and says in err
+
+
+def test_hw_sim_parses_a_loss_below_1():
+    assert cli.build_parser().parse_args(["hw-sim", "--loss", "0.1"]).loss == 0.1
+    assert cli.build_parser().parse_args(["hw-sim", "--loss", "0"]).loss == 0.0
+
+
 def test_bench_rejects_an_unknown_solver(capsys):
     with pytest.raises(SystemExit):
         cli.main(["bench", "--solver", "pgs"])

@@ -17,14 +17,15 @@ def exported(tmp_path: pathlib.Path) -> pathlib.Path:
     return B.export_bundle(tmp_path / "bundle", config.thesis_controller())
 
 
-def _rehash(path: pathlib.Path) -> None:
+def rehash(path: pathlib.Path) -> None:
     """Rewrites the manifest's hashes: a consistent but edited bundle (tests the content checks)."""
     manifest = json.loads((path / B.MANIFEST).read_text())
     manifest["files"] = {name: B.sha256(path / name) for name in manifest["files"]}
     (path / B.MANIFEST).write_text(json.dumps(manifest))
 
 
-def _edit(path: pathlib.Path, name: str, change) -> None:
+def edit_json(path: pathlib.Path, name: str, change) -> None:
+    """Applies `change` to the parsed JSON file `name` of the bundle at `path` (its hash left as it was)."""
     doc = json.loads((path / name).read_text())
     change(doc)
     (path / name).write_text(json.dumps(doc))
@@ -42,7 +43,7 @@ def test_export_load_round_trip(exported):
 
 
 def test_tampered_file_is_refused_naming_it(exported):
-    _edit(exported, B.CONTROLLER, lambda d: d["command"].update(speed=0.3))
+    edit_json(exported, B.CONTROLLER, lambda d: d["command"].update(speed=0.3))
     with pytest.raises(ValueError, match="controller.json has sha256 .* changed after export"):
         B.load_bundle(exported)
 
@@ -65,37 +66,37 @@ def test_missing_and_unlisted_files_are_refused(exported):
 
 
 def test_manifest_schema_and_version_are_checked(exported):
-    _edit(exported, B.MANIFEST, lambda d: d.update(schema=99))
+    edit_json(exported, B.MANIFEST, lambda d: d.update(schema=99))
     with pytest.raises(ValueError, match="'schema' = 99"):
         B.load_bundle(exported)
-    _edit(exported, B.MANIFEST, lambda d: d.update(schema=B.SCHEMA, package_version="0.0.1"))
+    edit_json(exported, B.MANIFEST, lambda d: d.update(schema=B.SCHEMA, package_version="0.0.1"))
     with pytest.raises(ValueError, match="'package_version' = '0.0.1'"):
         B.load_bundle(exported)
 
 
 def test_out_of_range_parameter_is_refused_naming_the_field(exported):
-    _edit(exported, B.CONTROLLER, lambda d: d["controller"]["walking"].update(switching=2.0))
-    _rehash(exported)
+    edit_json(exported, B.CONTROLLER, lambda d: d["controller"]["walking"].update(switching=2.0))
+    rehash(exported)
     with pytest.raises(ValueError, match="switching = 2.0.*allowed range"):
         B.load_bundle(exported)
 
 
 def test_interface_mismatch_is_refused_naming_the_field(exported):
-    _edit(exported, B.INTERFACE, lambda d: d.update(control_dt=0.001))
-    _rehash(exported)
+    edit_json(exported, B.INTERFACE, lambda d: d.update(control_dt=0.001))
+    rehash(exported)
     with pytest.raises(ValueError, match="'control_dt' = 0.001, but the bundle's parameters give 0.004"):
         B.load_bundle(exported)
-    _edit(
+    edit_json(
         exported,
         B.INTERFACE,
         lambda d: d.update(control_dt=0.004, joint_order=list(reversed(d["joint_order"]))),
     )
-    _rehash(exported)
+    rehash(exported)
     with pytest.raises(ValueError, match="'joint_order'"):
         B.load_bundle(exported)
-    _edit(exported, B.INTERFACE, lambda d: d.update(joint_order=list(reversed(d["joint_order"]))))
-    _edit(exported, B.INTERFACE, lambda d: d["safety"].update(tilt=-1))
-    _rehash(exported)
+    edit_json(exported, B.INTERFACE, lambda d: d.update(joint_order=list(reversed(d["joint_order"]))))
+    edit_json(exported, B.INTERFACE, lambda d: d["safety"].update(tilt=-1))
+    rehash(exported)
     with pytest.raises(ValueError, match="SafetyLimits.tilt = -1"):
         B.load_bundle(exported)
 
@@ -111,7 +112,7 @@ def test_cli_export_and_refusal_to_run_a_tampered_bundle(tmp_path, capsys):
     config.save_controller(params, ctrl.controller, config.NominalCommand(speed=0.08), {"name": "slow"})
     assert main(["export", "--out", str(tmp_path / "b"), "--params", str(params)]) == 0
     assert B.load_bundle(tmp_path / "b").controller.command.speed == 0.08
-    _edit(tmp_path / "b", B.INTERFACE, lambda d: d.update(current_limit=50.0))
+    edit_json(tmp_path / "b", B.INTERFACE, lambda d: d.update(current_limit=50.0))
     capsys.readouterr()
     assert main(["run", "--bundle", str(tmp_path / "b"), "--hardware", "mujoco", "--seconds", "0.1"]) == 2
     assert "refusing to run" in capsys.readouterr().err

@@ -12,11 +12,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from hexapod_mjx import constants as C
 from hexapod_mjx.controllers import config, gait, residual, walking
 from hexapod_mjx.runtime import bundle as B
 from hexapod_mjx.runtime.bringup import Stage, residual_fade, stage_at
 from hexapod_mjx.runtime.controller import RuntimeController
-from hexapod_mjx.runtime.hardware import joint_angles, motor_angles
+from hexapod_mjx.runtime.hardware import count_resolution, encoder_angles
 from hexapod_mjx.runtime.loop import run_loop
 from hexapod_mjx.runtime.mujoco_backend import MujocoHardware
 from hexapod_mjx.runtime.replay_backend import ReplayHardware
@@ -131,9 +132,11 @@ def test_numpy_runtime_equals_the_jax_controller_in_float64(recording, request):
     command = gait.GaitCommand(
         *(jnp.asarray(np.stack([getattr(c, f) for c in commands])) for f in gait.GaitCommand._fields)
     )
+    counts = np.concatenate([rec["joint_counts"][walk], rec["motor_counts"][walk]], axis=1)
+    angles = encoder_angles(counts, count_resolution(robot))
     meas = walking.Measurements(
-        jnp.asarray(joint_angles(rec["joint_counts"][walk], robot)),
-        jnp.asarray(motor_angles(rec["motor_counts"][walk], robot)),
+        jnp.asarray(angles[:, : C.NUM_JOINTS]),
+        jnp.asarray(angles[:, C.NUM_JOINTS :]),
         jnp.asarray(rec["gyro"][walk]),
         jnp.asarray(rec["roll_pitch"][walk]),
     )

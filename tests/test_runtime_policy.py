@@ -4,10 +4,13 @@ deterministically."""
 
 from __future__ import annotations
 
+import shutil
+
 import numpy as np
 import onnxruntime
 import pytest
 import torch
+from test_runtime_bundle import edit_json, rehash
 
 from hexapod_mjx.controllers import config, residual
 from hexapod_mjx.runtime import bundle as B
@@ -99,17 +102,10 @@ def test_policy_is_faded_in_while_walking_and_replays_bit_identically(policy_bun
 def _with_policy_edit(bundle, tmp_path, edit):
     """A copy of `bundle` whose interface's policy part `edit` changed, the manifest's hash
     updated (so only the value check can refuse it)."""
-    import json
-    import shutil
-
     path = tmp_path / "b"
     shutil.copytree(bundle.path, path)
-    doc = json.loads((path / B.INTERFACE).read_text())
-    edit(doc["policy"])
-    (path / B.INTERFACE).write_text(json.dumps(doc))
-    manifest = json.loads((path / B.MANIFEST).read_text())
-    manifest["files"][B.INTERFACE] = B.sha256(path / B.INTERFACE)
-    (path / B.MANIFEST).write_text(json.dumps(manifest))
+    edit_json(path, B.INTERFACE, lambda doc: edit(doc["policy"]))
+    rehash(path)
     return path
 
 

@@ -23,16 +23,6 @@ DEFAULT_PORT = 9870
 HARDWARE = ("mujoco", "udp", "replay")
 
 
-def _fraction(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not 0.0 <= value < 1.0:
-        raise argparse.ArgumentTypeError(f"{text!r}: allowed range [0, 1)")
-    return value
-
-
 # --- export --------------------------------------------------------------------------------------
 def add_export_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``hexapod export``."""
@@ -305,16 +295,16 @@ def run_run(args: argparse.Namespace) -> int:
 # --- hw-sim --------------------------------------------------------------------------------------
 def add_hw_sim_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``hexapod hw-sim``."""
-    from hexapod_mjx.cli import positive_float_arg as _positive  # here: hexapod_mjx.cli imports us
+    from hexapod_mjx.cli import positive_float_arg, probability_arg  # here: hexapod_mjx.cli imports us
 
     parser.add_argument("--bundle", metavar="DIR", help="simulate this bundle's robot (default: nominal)")
     parser.add_argument("--host", default="127.0.0.1")
     parser.add_argument("--port", type=int, default=DEFAULT_PORT, help="0: any free port (printed)")
     parser.add_argument(
-        "--loss", type=_fraction, default=0.0, help="drop each datagram with this probability"
+        "--loss", type=probability_arg, default=0.0, help="drop each datagram with this probability"
     )
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--idle-timeout", type=_positive, default=10.0, metavar="S")
+    parser.add_argument("--idle-timeout", type=positive_float_arg, default=10.0, metavar="S")
 
 
 def run_hw_sim(args: argparse.Namespace) -> int:

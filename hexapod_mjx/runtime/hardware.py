@@ -4,7 +4,7 @@ Sensors in: joint encoder counts (absolute, 4096 per revolution, kinematic angle
 [theta1, theta2, theta3]), motor encoder counts (Hall, counted at the joint side, dynamic angles
 [theta1, theta2, vartheta3], eq. 4.3), the IMU (gyro, accelerometer, roll/pitch) and the E-stop
 input. Commands out: 18 motor currents (A) and drive enable/disable. The "hardware interfaces" of
-thesis 6.2.3 turn counts into angles: `encoder_angles` (`joint_angles` / `motor_angles`).
+thesis 6.2.3 turn counts into angles: `encoder_angles`.
 
 A backend implements `Hardware`: `open`, `read` (fills a preallocated `SensorBuffer`, returns
 whether the frame is fresh), `write`, `enable`, `disable`, `close`. Backends here: `mujoco`
@@ -170,13 +170,3 @@ def encoder_angles(counts: Any, resolution: Any) -> Any:
     angles (kinematic), then motor angles (dynamic, joint side), in rad; `resolution` from
     `count_resolution`. NumPy or JAX arrays (the native tick's compiled update traces this)."""
     return counts * resolution
-
-
-def joint_angles(counts: np.ndarray, robot: HexapodParams, out: np.ndarray | None = None) -> np.ndarray:
-    """Joint encoder counts to kinematic angles [theta1, theta2, theta3] (rad)."""
-    return np.multiply(counts, sensors.encoder_resolution(robot.sensor.joint_encoder_counts), out=out)
-
-
-def motor_angles(counts: np.ndarray, robot: HexapodParams, out: np.ndarray | None = None) -> np.ndarray:
-    """Motor encoder counts to joint-side motor angles phi, dynamic convention (rad)."""
-    return np.multiply(counts, sensors.encoder_resolution(motor_counts_per_rev(robot)), out=out)
