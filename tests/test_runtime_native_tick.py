@@ -198,6 +198,20 @@ def _primitives(a, b, x, keys, values, index):
     return out
 
 
+def _call_generated(fn, args, name: str, source_check=None) -> list[np.ndarray]:
+    """`fn`'s jaxpr translated to C (`c_codegen.jaxpr_c_source`), compiled and called once on
+    `args`: its outputs. `source_check` sees the C source first."""
+    closed = jax.make_jaxpr(fn)(*args)
+    source = c_codegen.jaxpr_c_source(closed, name)
+    if source_check is not None:
+        source_check(source)
+    library = native_tick.load_library(source)
+    outs = [np.zeros(v.aval.shape, v.aval.dtype) for v in closed.jaxpr.outvars]
+    ins = [np.ascontiguousarray(v) for v in args]
+    assert getattr(library, name)(*(ctypes.c_void_p(v.ctypes.data) for v in (*ins, *outs))) == 0
+    return outs
+
+
 def test_tricky_primitives_equal_jax(native_cache):
     rng = np.random.default_rng(1)
     a = rng.standard_normal((2, 4, 4)) + 3.0 * np.eye(4)
@@ -210,11 +224,7 @@ def test_tricky_primitives_equal_jax(native_cache):
         np.arange(12.0).reshape(2, 6),
         np.array([4, -1, 0, 2], dtype=np.int32),
     )
-    closed = jax.make_jaxpr(_primitives)(*args)
-    library = native_tick.load_library(c_codegen.jaxpr_c_source(closed, "primitives"))
-    outs = [np.zeros(v.aval.shape, v.aval.dtype) for v in closed.jaxpr.outvars]
-    ins = [np.ascontiguousarray(v) for v in args]
-    assert library.primitives(*(ctypes.c_void_p(v.ctypes.data) for v in (*ins, *outs))) == 0
+    outs = _call_generated(_primitives, args, "primitives")
     expected = jax.jit(_primitives)(*args)
     assert len(outs) == len(expected)
     for k, (got, want) in enumerate(zip(outs, expected, strict=True)):
@@ -240,13 +250,11 @@ def test_the_blocked_products_sum_each_output_in_the_order_of_k(native_cache):
     x = rng.standard_normal((3, 37))
     v, m = rng.standard_normal((2, 5)), rng.standard_normal((2, 5, c_codegen.UNROLL))
     x[0, 4], w[6, 2] = np.nan, -np.inf  # propagate to their row and column only
-    closed = jax.make_jaxpr(_products)(w, x, v, m)
-    source = c_codegen.jaxpr_c_source(closed, "products")
-    assert source.count("s0 = 0") == 3 + 1  # blocks: two full and a remainder, then one
-    library = native_tick.load_library(source)
-    outs = [np.zeros(o.aval.shape) for o in closed.jaxpr.outvars]
-    ins = [np.ascontiguousarray(a) for a in (w, x, v, m)]
-    assert library.products(*(ctypes.c_void_p(a.ctypes.data) for a in (*ins, *outs))) == 0
+
+    def blocks(source: str) -> None:  # two full blocks and a remainder, then one
+        assert source.count("s0 = 0") == 3 + 1
+
+    outs = _call_generated(_products, (w, x, v, m), "products", blocks)
     plain = np.zeros((3, w.shape[1])), np.zeros((2, c_codegen.UNROLL))
     for k in range(w.shape[0]):
         plain[0][:] = plain[0] + x[:, k : k + 1] * w[k]
