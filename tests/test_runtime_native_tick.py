@@ -242,20 +242,20 @@ def _products(w, x, v, m):
 
 def test_the_blocked_products_sum_each_output_in_the_order_of_k(native_cache):
     """The matrix products whose right-hand rows are contiguous (the policy's layers) sum each
-    output in blocks of registers (`c_codegen.UNROLL`, a remainder block when it does not divide
+    output in blocks of registers (`c_codegen.DOT_BLOCK`, a remainder block when it does not divide
     the width): bit for bit the plain sum over k in order, written here in NumPy, for widths
     that are and are not multiples of the block, one group and batched groups."""
     rng = np.random.default_rng(4)
-    w = rng.standard_normal((37, 2 * c_codegen.UNROLL + 3))  # a remainder block of 3
+    w = rng.standard_normal((37, 2 * c_codegen.DOT_BLOCK + 3))  # a remainder block of 3
     x = rng.standard_normal((3, 37))
-    v, m = rng.standard_normal((2, 5)), rng.standard_normal((2, 5, c_codegen.UNROLL))
+    v, m = rng.standard_normal((2, 5)), rng.standard_normal((2, 5, c_codegen.DOT_BLOCK))
     x[0, 4], w[6, 2] = np.nan, -np.inf  # propagate to their row and column only
 
     def blocks(source: str) -> None:  # two full blocks and a remainder, then one
         assert source.count("s0 = 0") == 3 + 1
 
     outs = _call_generated(_products, (w, x, v, m), "products", blocks)
-    plain = np.zeros((3, w.shape[1])), np.zeros((2, c_codegen.UNROLL))
+    plain = np.zeros((3, w.shape[1])), np.zeros((2, c_codegen.DOT_BLOCK))
     for k in range(w.shape[0]):
         plain[0][:] = plain[0] + x[:, k : k + 1] * w[k]
     for k in range(v.shape[1]):

@@ -13,7 +13,7 @@ from hexapod_mjx.runtime.controller import RuntimeController
 from hexapod_mjx.runtime.hardware import SensorBuffer, motor_counts_per_rev
 from hexapod_mjx.runtime.loop import run_loop
 from hexapod_mjx.runtime.mujoco_backend import MujocoHardware
-from hexapod_mjx.runtime.safety import Fault, SafetyLimits, Supervisor
+from hexapod_mjx.runtime.safety import Fault, SafetyLimits, Supervisor, limited_current
 from hexapod_mjx.runtime.tick_log import TickLog, read_events, read_log
 
 FAULT_TICK = 420  # in the walking stage (starts at tick 380)
@@ -158,6 +158,37 @@ def test_current_clamp_is_flagged_and_reported_once_per_onset():
     assert sup.limit_command(3, 0.012, -ask, out) and out[5] == -robot.actuator.current_limit
     assert [e.kind for e in events] == ["clamp", "clamp"] and "leg2_motor3 asked 7.000 A" in events[0].cause
     assert not sup.tripped
+
+
+def test_the_compiled_updates_peak_decides_the_clamp_as_the_full_check_does():
+    """`Supervisor.limit_command` given the compiled update's clamp and peak (`limited_current`,
+    as the native tick computes them) and given the current alone: the same command, return
+    value, events and faults over sequences of currents inside, at and beyond the limit and
+    non-finite; and a tick is clamped exactly when the clamp changed a current."""
+    rng = np.random.default_rng(5)
+    kinds = set()
+    for trial in range(60):
+        (events, given), supervisors = ([], []), []
+        for log in (events, given):
+            supervisors.append(_supervisor(log)[0])
+        limit = supervisors[0].current_limit
+        for tick in range(8):
+            current = rng.uniform(-1.3, 1.3, 18) * limit * rng.choice([0.5, 1.0])
+            current[rng.integers(18)] = rng.choice([limit, -limit, current[0]])  # at the limit
+            if trial % 10 == 9 and tick == 5:
+                current[rng.integers(18)] = rng.choice([np.nan, np.inf, -np.inf])
+            out_here, out_given = np.full(18, 9.0), np.full(18, 9.0)
+            clamp, peak = limited_current(current, limit)
+            out_given[:] = clamp
+            here = supervisors[0].limit_command(tick, tick * 0.004, current, out_here)
+            from_peak = supervisors[1].limit_command(tick, tick * 0.004, current, out_given, peak)
+            assert here == from_peak, (trial, tick)
+            np.testing.assert_array_equal(out_here, out_given)
+            if not supervisors[0].tripped:
+                assert here == bool(np.any(out_here != current))
+        assert events == given and supervisors[0].faults == supervisors[1].faults
+        kinds |= {e.kind for e in events}
+    assert kinds == {"clamp", "NONFINITE_COMMAND"}
 
 
 def test_nonfinite_command_trips_and_sends_zero():

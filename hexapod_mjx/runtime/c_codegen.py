@@ -41,8 +41,8 @@ from jax.extend import core as jcore
 
 from hexapod_mjx.runtime import c_storage
 
-UNROLL = 8  # copies of at most this many elements are written out, larger ones loop over a table;
-# a matrix product sums this many outputs at once, in registers
+UNROLL = 8  # copies of at most this many elements are written out, larger ones loop over a table
+DOT_BLOCK = 8  # a matrix product with contiguous right-hand rows sums this many outputs at once
 NARROW_MIN = 1024  # constant matrices of at least this many elements are read as float32 where exact
 
 _C_TYPES = {
@@ -618,8 +618,8 @@ def _dot_general(unit: Unit, lhs: Ref, rhs: Ref, params: dict, out_shape, out_dt
     if rterm is None:
         rterm = f"{rhs.expr}[rb + {unit.table(rk)}[k]]"
     rows = rt - rt[:, :, :1]  # rhs offsets along its free dimensions
-    if nr >= UNROLL and np.array_equal(rows, np.broadcast_to(np.arange(nr), rows.shape)):
-        # the rhs's free part is contiguous: outputs in blocks of UNROLL, each block's sums kept in
+    if nr >= DOT_BLOCK and np.array_equal(rows, np.broadcast_to(np.arange(nr), rows.shape)):
+        # the rhs's free part is contiguous: outputs in blocks of DOT_BLOCK, each block's sums kept in
         # registers over k, their weights read contiguously (vectorizable); each output element
         # still sums its products in the order of k, so the result is the same as the plain loop's
         groups = nb * nl
@@ -631,8 +631,8 @@ def _dot_general(unit: Unit, lhs: Ref, rhs: Ref, params: dict, out_shape, out_dt
         unit.emit(f"for (int g = 0; g < {groups}; g++) {{")
         unit.emit(f"  {acc} *o = {out.expr} + g * {nr};")
         unit.emit(f"  int lb = {lgt}[g], rb = {rgt}[g];")
-        for start in range(0, nr, UNROLL):
-            block = min(UNROLL, nr - start)
+        for start in range(0, nr, DOT_BLOCK):
+            block = min(DOT_BLOCK, nr - start)
             sums = [f"s{j}" for j in range(block)]
             unit.emit(f"  {{ {acc} {', '.join(f'{s} = 0' for s in sums)};")
             unit.emit(f"    for (int k = 0; k < {nk}; k++) {{")

@@ -260,7 +260,8 @@ def run_loop(
                 current = zero
             else:
                 current = controller.tick(tick, readings) if update_current is None else update_current
-            peak = None if update_current is None else guarded["current_peak"][0]
+            # the compiled update's peak is max |current| of its own current, not of a tripped zero
+            peak = guarded["current_peak"][0] if current is update_current else None
             clamped = supervisor.limit_command(tick, now_s, current, command, peak)
             if supervisor.tripped and fault_tick is None:
                 fault_tick = tick

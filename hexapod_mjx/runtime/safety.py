@@ -15,6 +15,7 @@ an event each time it starts.
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -297,17 +298,23 @@ class Supervisor:
         amplifier limit (`limited_current`). A non-finite command trips the supervisor. Returns
         True when it clamped.
 
-        `peak`: max |current| from the native tick's compiled update, which has then written
-        `current` clamped into `out` already (None: both are done here)."""
+        `peak`: max |current| of this `current` from the native tick's compiled update, which
+        has then written `current` clamped into `out` already (None: both are done here).
+
+        The peak decides alone: it is finite exactly when every current is, and above the limit
+        exactly when the clamp changed a current. So a clamped tick costs no array pass here;
+        only the tick where clamping starts looks for the largest current, to name it (in
+        Python: on a cold cache NumPy's reductions cost several times more, docs/BENCHMARKS.md)."""
         limited = out  # the compiled update's clamp, or computed here:
         if peak is None:
             limited, peak = limited_current(current, self.current_limit)
+        peak = float(peak)
         if peak <= self.current_limit and not self.tripped:  # False for NaN
             if limited is not out:
                 out[:] = limited
             self.clamping = False
             return False
-        if not np.all(np.isfinite(current)):
+        if not math.isfinite(peak):  # a current is NaN or infinite
             bad = int(np.flatnonzero(~np.isfinite(current))[0])
             self.trip(
                 tick,
@@ -320,9 +327,9 @@ class Supervisor:
             return False
         if limited is not out:
             out[:] = limited
-        clamped = bool(np.any(out != current))
-        if clamped and not self.clamping:
-            j = int(np.argmax(np.abs(current)))
+        if not self.clamping:  # peak > limit: at least one current was clamped
+            values = current.tolist()  # the first of the largest, without array temporaries
+            j = min(values.index(v) for v in (peak, -peak) if v in values)
             self.report(
                 SafetyEvent(
                     tick,
@@ -331,5 +338,5 @@ class Supervisor:
                     f"{C.MOTOR_ACTUATORS[j]} asked {current[j]:.3f} A; clamped to +-{self.current_limit} A",
                 )
             )
-        self.clamping = clamped
-        return clamped
+        self.clamping = True
+        return True
