@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -14,7 +16,7 @@ from hexapod_mjx.runtime.hardware import SensorBuffer, motor_counts_per_rev
 from hexapod_mjx.runtime.loop import run_loop
 from hexapod_mjx.runtime.mujoco_backend import MujocoHardware
 from hexapod_mjx.runtime.safety import Fault, SafetyLimits, Supervisor, limited_current
-from hexapod_mjx.runtime.tick_log import TickLog, read_events, read_log
+from hexapod_mjx.runtime.tick_log import TickLog, events_path, read_events, read_log
 
 FAULT_TICK = 420  # in the walking stage (starts at tick 380)
 
@@ -102,6 +104,31 @@ def test_sensor_fault_ends_in_the_safe_state_with_its_cause(
     assert (rec["faults"][trip:] == bit).all() and len(rec) == trip + 1 + int(
         0.1 / bundle.controller.controller.robot.sim.ctrl_dt
     )
+
+
+def test_a_ticks_events_are_logged_and_reported_after_its_command_is_written(bundle, tmp_path):
+    """The tick of a fault writes its command (zero) before its event goes to the events file and
+    to the report callback, and the next tick's write finds both done: the event I/O never
+    delays a command."""
+    controller = RuntimeController(bundle)
+    hardware = Faulty(controller.robot, "nan")
+    hardware.open()
+    path = tmp_path / "run.log"
+    log = TickLog(path, {})
+    reported, at_write = [], []
+    write = hardware.write
+
+    def recording_write(current):  # (events reported, size of the events file) at each write
+        at_write.append((len(reported), os.path.getsize(events_path(path))))
+        write(current)
+
+    hardware.write = recording_write
+    result = run_loop(hardware, controller, 600, paced=False, log=log, report=reported.append)
+    log.close()
+    trip = result.events[0].tick
+    assert result.faults == Fault.NONFINITE_SENSOR and reported == result.events
+    assert at_write[trip] == (0, 0) and at_write[trip + 1][0] == 1 and at_write[trip + 1][1] > 0
+    assert [e["tick"] for e in read_events(path)] == [trip]
 
 
 def test_encoder_mismatch_at_start_never_enables_the_drives(bundle, tmp_path):

@@ -169,7 +169,9 @@ def run_loop(
       paced: hold the control rate with absolute deadlines (False: as fast as possible, for
         simulator and replay backends).
       log: the per-tick log, or None.
-      report: called with each safety event (after it is logged).
+      report: called with each safety event (after it is logged). A tick's events are logged and
+        reported once its command is written: the file and terminal I/O never delay a command
+        or count in the update's time.
       status: called about once a second of controller time with (tick, result so far).
       after_fault_seconds: the loop ends this long after a fault (drives disabled, zero current).
       estop: a software E-stop: the loop trips as soon as this list is non-empty (its first
@@ -201,12 +203,19 @@ def run_loop(
         faults=0,
     )
 
+    pending: list[SafetyEvent] = []  # this tick's events, delivered once its command is written
+
     def on_event(event: SafetyEvent) -> None:
         result.events.append(event)
-        if log is not None:
-            log.event(event._asdict())
-        if report is not None:
-            report(event)
+        pending.append(event)
+
+    def deliver() -> None:  # the events file and the report: I/O kept out of the update's time
+        for event in pending:
+            if log is not None:
+                log.event(event._asdict())
+            if report is not None:
+                report(event)
+        pending.clear()
 
     supervisor = Supervisor(bundle.safety, robot, dt, on_event)
     readings = controller.readings  # packed (`hardware.READINGS_LAYOUT`): the compiled tick's inputs
@@ -272,6 +281,7 @@ def run_loop(
             except HardwareError as e:
                 supervisor.trip(tick, now_s, Fault.HARDWARE, str(e))
             t1 = time.monotonic_ns()
+            deliver()
             stage = Stage.SAFE if supervisor.tripped else controller.stage
             result.compute_ns[tick] = t_update - t_read
             result.period_ns[tick] = t0 - previous
@@ -296,6 +306,7 @@ def run_loop(
             if paced:
                 wait_until(deadline, spin_ns)
     finally:
+        deliver()
         gc.enable()
         gc.unfreeze()
         hardware.disable()
