@@ -131,6 +131,21 @@ def test_a_ticks_events_are_logged_and_reported_after_its_command_is_written(bun
     assert [e["tick"] for e in read_events(path)] == [trip]
 
 
+def test_a_report_that_raises_ends_the_loop_with_the_drives_off(bundle):
+    controller = RuntimeController(bundle)
+    hardware = Faulty(controller.robot, "nan")
+    hardware.open()
+    reports = []
+
+    def report(event):
+        reports.append(event)
+        raise OSError("the terminal is gone")
+
+    with pytest.raises(OSError, match="the terminal is gone"):
+        run_loop(hardware, controller, 600, paced=False, report=report)
+    assert not hardware.enabled and len(reports) == 1 and reports[0].tick >= FAULT_TICK
+
+
 def test_encoder_mismatch_at_start_never_enables_the_drives(bundle, tmp_path):
     result, hardware, rec, events = _run(bundle, "mismatch", tmp_path)
     assert result.faults == Fault.ENCODER_MISMATCH

@@ -210,12 +210,12 @@ def run_loop(
         pending.append(event)
 
     def deliver() -> None:  # the events file and the report: I/O kept out of the update's time
-        for event in pending:
+        while pending:  # each event once, even when a log or report raises
+            event = pending.pop(0)
             if log is not None:
                 log.event(event._asdict())
             if report is not None:
                 report(event)
-        pending.clear()
 
     supervisor = Supervisor(bundle.safety, robot, dt, on_event)
     readings = controller.readings  # packed (`hardware.READINGS_LAYOUT`): the compiled tick's inputs
@@ -306,10 +306,12 @@ def run_loop(
             if paced:
                 wait_until(deadline, spin_ns)
     finally:
-        deliver()
         gc.enable()
         gc.unfreeze()
-        hardware.disable()
+        try:
+            hardware.disable()
+        finally:
+            deliver()  # after the drives are off: a failing log or report cannot keep them on
     if fault_tick is not None:
         result.end = "fault"
     result.faults = int(supervisor.faults)
