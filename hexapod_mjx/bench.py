@@ -80,6 +80,12 @@ def _as_float32(tree: Any) -> Any:
     )
 
 
+def ratio(numerator: float, denominator: float) -> float:
+    """numerator / denominator to 4 significant digits (a ratio of 0.02 keeps its precision;
+    rounding to 4 decimals would leave it 3 digits)."""
+    return float(f"{numerator / denominator:.4g}")
+
+
 def _time_calls(fn: Callable[[], object], seconds: float) -> tuple[int, float]:
     """Calls `fn` until `seconds` have passed (at least once); returns (calls, elapsed seconds)."""
     calls = 0
@@ -458,21 +464,21 @@ def run_benchmark(
         "mjx_steps_per_s_by_batch": {k: round(v, 1) for k, v in by_batch.items()},
         "mjx_steps_per_s": round(mjx_best, 1),
         "mjx_best_batch": best_batch,
-        "ratio_mjx_to_native": round(mjx_best / native, 4),
-        "ratio_mjx_to_native_rollout": round(mjx_best / native_rollout, 4),
+        "ratio_mjx_to_native": ratio(mjx_best, native),
+        "ratio_mjx_to_native_rollout": ratio(mjx_best, native_rollout),
         "compile_s": round(compile_s, 2),
         "compile_lower_s": round(lower_s, 2),
         "compile_batch": sizes[0],
         "sim_control_steps_per_s": round(sim["sim_control_steps_per_s"], 1),
         "sim_physics_steps_per_s": round(sim["sim_physics_steps_per_s"], 1),
-        "sim_physics_fraction_of_mjx": round(sim["sim_physics_steps_per_s"] / mjx_best, 4),
+        "sim_physics_fraction_of_mjx": ratio(sim["sim_physics_steps_per_s"], mjx_best),
         "sim_first_call_s": round(sim["sim_first_call_s"], 2),
         "sim_batch": best_batch,
         "sim_diverged": sim["sim_diverged"],
         "mjx_closed_loop_steps_per_s": round(loop["physics_steps_per_s"], 1),
         "mjx_closed_loop_control_steps_per_s": round(loop["control_steps_per_s"], 1),
         "closed_loop_batch": best_batch,
-        "closed_loop_to_physics_ratio": round(loop["physics_steps_per_s"] / mjx_best, 4),
+        "closed_loop_to_physics_ratio": ratio(loop["physics_steps_per_s"], mjx_best),
         "closed_loop_first_call_s": round(loop["first_call_s"], 2),
         "controller_tick_us_jax": round(tick_jax["call_us"], 2),
         "controller_tick_us_jax_per_robot": round(tick_jax["call_us"] / best_batch, 3),

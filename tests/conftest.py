@@ -27,24 +27,52 @@ _CACHE = pathlib.Path(
 jax.config.update("jax_compilation_cache_dir", str(_CACHE))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
+# XLA's cheapest optimization level (`jax_disable_most_optimizations`) for the suite's programs,
+# which are compiled once and run briefly: the clean-clone suite is compile-bound. Measured on the
+# 2-core CI machine (2026-12-18, cold cache, --durations): test_envs' fixture 225 -> 105 s,
+# test_gradients' 227 / 216 -> 173 / 146 s, the float32 suite 305 -> 212 s. Files that run long
+# rollouts lose with it (the README's `hexapod walk`, 64 robots x 20 s: 207 -> 478 s): they keep
+# the full level. The environment variable carries the level to the suite's subprocesses.
+FULLY_OPTIMIZED_FILES = ("test_walking.py", "test_eval_report.py")
+_LEVEL = "JAX_DISABLE_MOST_OPTIMIZATIONS"
+os.environ[_LEVEL] = "1"
+jax.config.update("jax_disable_most_optimizations", True)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def xla_optimization_level(request):
+    """The full XLA optimization level for the modules of `FULLY_OPTIMIZED_FILES` (each test file
+    runs whole on one worker: `--dist loadfile`)."""
+    if request.path.name not in FULLY_OPTIMIZED_FILES:
+        yield
+        return
+    jax.config.update("jax_disable_most_optimizations", False)
+    os.environ[_LEVEL] = "0"
+    try:
+        yield
+    finally:
+        jax.config.update("jax_disable_most_optimizations", True)
+        os.environ[_LEVEL] = "1"
+
+
 # The suite runs on two workers, one test file per worker at a time (`--dist loadfile`), in the
 # order of collection (`--no-loadscope-reorder`; xdist's default order is by the number of tests
 # in a file, which left the single 200-s test of test_float32_suite.py for the end). Files are
 # handed out as workers become free, so the wall time is closest to half the total when the
 # longest files go first (longest-processing-time-first scheduling).
-# The order: the slowest files of the suite on the 2-core CI machine (--durations, 2026-12-14:
-# 390, 280, 245, 245, 200, ~150, 130, 105, 85, 80 s).
+# The order: the slowest files of the suite on the 2-core CI machine (--durations, 2026-12-18,
+# at the optimization levels below).
 SLOWEST_FILES_FIRST = (
     "test_envs.py",
+    "test_walking.py",
     "test_gradients.py",
     "test_tune.py",
-    "test_walking.py",
     "test_float32_suite.py",
-    "test_gym_env.py",
-    "test_cli.py",
     "test_eval_report.py",
-    "test_residual_train.py",
+    "test_cli.py",
     "test_sim.py",
+    "test_residual_train.py",
+    "test_gym_env.py",
 )
 
 

@@ -206,6 +206,14 @@ def test_persistent_cache_disabled_really_bypasses_the_cache(tmp_path):
         compilation_cache.reset_cache()
 
 
+def test_ratios_keep_four_significant_digits_at_any_magnitude():
+    # the report's ratios (MJX / native is about 0.02 on a 2-core CPU) are checked to 1e-3
+    rng = np.random.default_rng(0)
+    for value in 10.0 ** rng.uniform(-4, 3, 200):
+        assert bench.ratio(value, 1.0) == pytest.approx(value, rel=5e-4)
+    assert bench.ratio(2.0722, 100.0) == 0.02072
+
+
 def test_native_rollout_counts_all_threads_steps():
     m = build_model()
     single = bench.native_steps_per_s(m, seconds=0.2, horizon=20)

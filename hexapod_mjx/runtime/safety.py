@@ -309,11 +309,6 @@ class Supervisor:
         if peak is None:
             limited, peak = limited_current(current, self.current_limit)
         peak = float(peak)
-        if peak <= self.current_limit and not self.tripped:  # False for NaN
-            if limited is not out:
-                out[:] = limited
-            self.clamping = False
-            return False
         if not math.isfinite(peak):  # a current is NaN or infinite
             bad = int(np.flatnonzero(~np.isfinite(current))[0])
             self.trip(
@@ -327,7 +322,8 @@ class Supervisor:
             return False
         if limited is not out:
             out[:] = limited
-        if not self.clamping:  # peak > limit: at least one current was clamped
+        clamped = peak > self.current_limit  # at least one current was clamped
+        if clamped and not self.clamping:
             values = current.tolist()  # the first of the largest, without array temporaries
             j = min(values.index(v) for v in (peak, -peak) if v in values)
             self.report(
@@ -338,5 +334,5 @@ class Supervisor:
                     f"{C.MOTOR_ACTUATORS[j]} asked {current[j]:.3f} A; clamped to +-{self.current_limit} A",
                 )
             )
-        self.clamping = True
-        return True
+        self.clamping = clamped
+        return clamped
