@@ -61,7 +61,7 @@ def xla_optimization_level(request):
 # handed out as workers become free, so the wall time is closest to half the total when the
 # longest files go first (longest-processing-time-first scheduling).
 # The order: the slowest files of the suite on the 2-core CI machine (--durations, 2026-12-18,
-# at the optimization levels below).
+# at the optimization levels above).
 SLOWEST_FILES_FIRST = (
     "test_envs.py",
     "test_walking.py",

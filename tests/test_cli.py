@@ -207,7 +207,7 @@ def test_persistent_cache_disabled_really_bypasses_the_cache(tmp_path):
 
 
 def test_ratios_keep_four_significant_digits_at_any_magnitude():
-    # the report's ratios (MJX / native is about 0.02 on a 2-core CPU) are checked to 1e-3
+    # the report's ratios are checked to 1e-3 (the tiny run's MJX / native ratio is about 0.02)
     rng = np.random.default_rng(0)
     for value in 10.0 ** rng.uniform(-4, 3, 200):
         assert bench.ratio(value, 1.0) == pytest.approx(value, rel=5e-4)

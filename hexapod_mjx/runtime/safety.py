@@ -309,7 +309,7 @@ class Supervisor:
         if peak is None:
             limited, peak = limited_current(current, self.current_limit)
         peak = float(peak)
-        if not math.isfinite(peak):  # a current is NaN or infinite
+        if not peak <= self.current_limit and not math.isfinite(peak):  # a current is NaN or infinite
             bad = int(np.flatnonzero(~np.isfinite(current))[0])
             self.trip(
                 tick,
