@@ -129,3 +129,27 @@ def default_controller() -> ControllerFile:
 def thesis_controller() -> ControllerFile:
     """The thesis's handcrafted controller with its default parameters, at 0.12 m/s."""
     return ControllerFile(WalkingController(), NominalCommand(), {"name": "thesis defaults"})
+
+
+def default_controller_or_thesis() -> ControllerFile:
+    """The toolkit's default gait (`default_controller`) when it ships, else the thesis controller."""
+    try:
+        return default_controller()
+    except FileNotFoundError:
+        return thesis_controller()
+
+
+# Controller names every command reads (hexapod walk, export, eval); any other name is a file.
+NAMED_CONTROLLERS = {"thesis": thesis_controller, "tuned": default_controller}
+
+
+def named_controller(name: str | os.PathLike) -> ControllerFile:
+    """``thesis`` (`thesis_controller`), ``tuned`` (`default_controller`, the shipped tuned gait)
+    or the path of a controller file (`load_controller`).
+
+    Raises:
+      FileNotFoundError: ``tuned`` before a tuned gait ships, or a missing file.
+      ValueError: a file that does not validate (it names the field).
+    """
+    make = NAMED_CONTROLLERS.get(str(name))
+    return make() if make is not None else load_controller(name)

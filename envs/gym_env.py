@@ -48,11 +48,11 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
-from mujoco import mjx
 
 from hexapod_mjx.envs.batched import BatchedEnv
 from hexapod_mjx.envs.hexapod_env import HexapodEnv
 from hexapod_mjx.envs.task import TASKS, TaskParams
+from hexapod_mjx.mjx_import import mjx
 
 ACTION_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
 MAX_SEED = 2**31  # JAX seeds are taken as int32 (the same with and without jax_enable_x64)

@@ -1,8 +1,10 @@
 """Which controllers the battery evaluates, and running it for each (``hexapod eval``).
 
-Controller names (`commands.CONTROLLERS`, checked by `commands.controllers_arg`):
+Controller names (``hexapod eval``'s `CONTROLLERS`, checked by its `controllers_arg`):
+the names every command reads (`config.NAMED_CONTROLLERS`: ``thesis``, ``tuned``, a file) and
+the two only an evaluation has (``residual``, ``runtime``):
 
-* ``default``: the thesis's controller with its default parameters (`config.thesis_controller`);
+* ``thesis``: the thesis's controller with its default parameters (`config.thesis_controller`);
 * ``tuned``: the tuned gait shipped in ``checkpoints/tuned_gait.json`` (`config.default_controller`);
   skipped with a note while that file does not exist;
 * ``residual``: the residual policy shipped in ``checkpoints/residual_policy.{json,npz}``
@@ -43,7 +45,7 @@ class Evaluation(NamedTuple):
 def resolve_controller(name: str) -> tuple[walking.WalkingController | None, str]:
     """(controller, note) for a name of `CONTROLLERS` or a controller file; (None, reason) when
     it is not available."""
-    if name == "default":
+    if name == "thesis":
         return config.thesis_controller().controller, "the thesis controller, default parameters"
     if name == "tuned":
         try:
@@ -82,7 +84,7 @@ def resolve_controller(name: str) -> tuple[walking.WalkingController | None, str
             f"the exported NumPy runtime ({which}, the runtime's default) on C MuJoCo through "
             "hexapod_mjx.runtime's export, loader, controller and loop: nominal walk, pose metrics"
         )
-    return config.load_controller(name).controller, f"controller file {name}"
+    return config.named_controller(name).controller, f"controller file {name}"
 
 
 def evaluate(
@@ -154,11 +156,11 @@ def residual_policy(
 
 
 def _runtime_controller_file() -> config.ControllerFile:
-    """The runtime's default controller (`runtime.commands.default_controller_file`: the tuned
-    gait when it ships, else the thesis controller) with the battery's nominal command."""
-    from hexapod_mjx.runtime.commands import default_controller_file
-
-    return default_controller_file()._replace(command=config.NominalCommand(speed=battery.NOMINAL_SPEED))
+    """The runtime's default controller (`config.default_controller_or_thesis`: the tuned gait
+    when it ships, else the thesis controller) with the battery's nominal command."""
+    return config.default_controller_or_thesis()._replace(
+        command=config.NominalCommand(speed=battery.NOMINAL_SPEED)
+    )
 
 
 def _run_runtime(

@@ -225,10 +225,9 @@ def plot_sim_to_sim(
 
 def plot_joint_frf(params, path: str, dpi: int = 80) -> None:
     """The model's joint FRFs Theta / T_m of joints 1-3 of a leg in the air (eq. 7.1-7.3,
-    `identification.two_mass_frf` with the link inertias of `cli.joint_resonances`), in the
+    `identification.two_mass_frf` with the link inertias of `identification.joint_resonances`), in the
     style of the thesis's identified FRFs (section 7.1.1, without the 9 ms delay)."""
-    from hexapod_mjx.cli import joint_resonances
-    from hexapod_mjx.identification import two_mass_frf
+    from hexapod_mjx.identification import joint_resonances, two_mass_frf
 
     plt = _pyplot()
     f = np.logspace(0, np.log10(200), 400)

@@ -348,15 +348,9 @@ def _controller_note(evaluation: Evaluation, name: str) -> str:
 
 def run_document(evaluation: Evaluation, notes: list[str]) -> dict[str, Any]:
     """The content of ``run.json``."""
-    import importlib.metadata as md
+    from hexapod_mjx.provenance import installed_versions
 
     any_results = next(iter(evaluation.results.values()), {})
-    versions = {}
-    for package in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "hexapod-mjx"):
-        try:
-            versions[package] = md.version(package)
-        except md.PackageNotFoundError:
-            versions[package] = "not installed"
     return {
         "battery": dataclasses.asdict(evaluation.size),
         "seed": evaluation.seed,
@@ -366,7 +360,7 @@ def run_document(evaluation: Evaluation, notes: list[str]) -> dict[str, Any]:
         "metric_units": battery.METRIC_UNITS,
         "timings_s": evaluation.timings,
         "notes": notes,
-        "versions": versions,
+        "versions": installed_versions(),
     }
 
 

@@ -1,7 +1,7 @@
 """The exported runtime in the battery: a bundle run by `hexapod_mjx.runtime` on C MuJoCo.
 
-Through the runtime's public entry points only, as ``hexapod export`` and ``hexapod run`` use
-them: `runtime.bundle.export_bundle` writes the controller's bundle, `load_bundle` validates it,
+Through the public entry points only, as ``hexapod export`` and ``hexapod run`` use them:
+`export.bundle.export_bundle` writes the controller's bundle, `runtime.bundle.load_bundle` validates it,
 `RuntimeController` ticks it (bring-up stages, safety supervisor, the NumPy walking controller)
 and `runtime.loop.run_loop` drives the `mujoco` backend (C MuJoCo with the simulator's sensor
 and actuator models) as fast as it can. The runtime walks its bundle's nominal command, so the
@@ -21,8 +21,9 @@ from hexapod_mjx.eval import battery
 
 
 def runtime_available() -> str | None:
-    """None when the runtime's entry points import, else why not."""
+    """None when the runtime's entry points (and the bundle writer) import, else why not."""
     try:
+        from hexapod_mjx.export.bundle import export_bundle  # noqa: F401
         from hexapod_mjx.runtime import bundle, loop  # noqa: F401
         from hexapod_mjx.runtime.controller import RuntimeController  # noqa: F401
         from hexapod_mjx.runtime.mujoco_backend import MujocoHardware  # noqa: F401
@@ -37,6 +38,7 @@ def runtime_nominal_walk(
     """Walks `robots` robots (seeds ``seed + i``: start pose and sensor noise of the backend) for
     `seconds` after the runtime's bring-up; returns `battery.pose_metrics` per robot, measured
     from one gait cycle after the bring-up's command ramp. A safety fault counts as a fall."""
+    from hexapod_mjx.export.bundle import export_bundle
     from hexapod_mjx.runtime import bundle, loop
     from hexapod_mjx.runtime.bringup import Stage
     from hexapod_mjx.runtime.controller import RuntimeController
@@ -46,7 +48,7 @@ def runtime_nominal_walk(
     dt = ctrl.robot.sim.ctrl_dt
     bases, faults, skips = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
-        loaded = bundle.load_bundle(bundle.export_bundle(pathlib.Path(tmp) / "bundle", controller))
+        loaded = bundle.load_bundle(export_bundle(pathlib.Path(tmp) / "bundle", controller))
         bringup = loaded.bringup
         start = bringup.walk_start()
         ticks = int(round((start + seconds) / dt))

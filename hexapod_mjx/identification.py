@@ -14,15 +14,21 @@ Everything here is plain numpy/scipy on recorded time series:
 * `plant_from_sensitivity` (eq. 7.4) and `plant_from_closed_loop` (T_wy / T_wu);
 * `two_mass_frf`: the model of eq. 7.1-7.3, the delay-free reference;
 * `loglog_slope`, `resonance_peak`, `delay_from_phase`: read slopes, a resonance and a pure
-  delay off an FRF.
+  delay off an FRF;
+* `joint_resonances`: each joint's two-inertia resonance from the generated model (appendix C),
+  the reference the identified FRFs are read against.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+import math
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 from scipy import signal
+
+if TYPE_CHECKING:
+    from hexapod_mjx.params import HexapodParams
 
 
 def log_lines(f_min: float, f_max: float, n_lines: int, period: int, dt: float) -> np.ndarray:
@@ -251,3 +257,47 @@ def delay_from_phase(f: np.ndarray, h: np.ndarray, reference: np.ndarray, band: 
     phase = np.unwrap(np.angle(h[inside] / reference[inside]))
     slope, _ = np.polyfit(2 * np.pi * f[inside], phase, 1)
     return float(-slope)
+
+
+def joint_resonances(params: HexapodParams) -> list[dict[str, float]]:
+    """Undamped resonance of each joint of a leg in the air (body welded), other joints locked.
+
+    The link-side inertia J_l is the diagonal entry of the joint-space mass matrix at the home
+    pose; the rotor inertia J_m is the armature. With the rotor free (two-inertia system,
+    appendix C) f = sqrt(k (1/J_l + 1/J_m)) / 2 pi; with the rotor held, f = sqrt(k / J_l) / 2 pi.
+
+    Args:
+      params: the robot.
+
+    Returns:
+      One dict per joint 1-3 with ``stiffness``, ``link_inertia``, ``rotor_inertia``,
+      ``free_rotor_hz`` and ``held_rotor_hz``.
+    """
+    import mujoco
+
+    from hexapod_mjx import constants as C
+    from hexapod_mjx.model import build_model
+
+    m = build_model(params.replace(sim=dict(fixed_base=True)))
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, m.key(C.HOME_KEY).id)
+    mujoco.mj_forward(m, d)
+    mass = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, mass)
+    leg = C.LEG_NAMES[0]
+    out = []
+    for j in range(1, C.JOINTS_PER_LEG + 1):
+        link = m.jnt_dofadr[m.joint(C.link_joint(leg, j)).id]
+        rotor = m.jnt_dofadr[m.joint(C.rotor_joint(leg, j)).id]
+        k = float(m.tendon_stiffness[m.tendon(C.spring_tendon(leg, j)).id])
+        j_link, j_rotor = float(mass[link, link]), float(mass[rotor, rotor])
+        out.append(
+            dict(
+                stiffness=k,
+                link_inertia=j_link,
+                rotor_inertia=j_rotor,
+                free_rotor_hz=math.sqrt(k * (1 / j_link + 1 / j_rotor)) / (2 * math.pi),
+                held_rotor_hz=math.sqrt(k / j_link) / (2 * math.pi),
+            )
+        )
+    return out

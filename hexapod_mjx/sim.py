@@ -20,10 +20,10 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from flax import struct
-from mujoco import mjx
 
 from hexapod_mjx import actuator, sensors
 from hexapod_mjx import constants as C
+from hexapod_mjx.mjx_import import mjx
 from hexapod_mjx.model import build_model, model_indices
 from hexapod_mjx.params import HexapodParams
 

@@ -25,6 +25,9 @@ _CACHE = pathlib.Path(
     os.environ.get("HEXAPOD_JAX_CACHE", pathlib.Path(__file__).parent.parent / ".jax_cache")
 )
 jax.config.update("jax_compilation_cache_dir", str(_CACHE))
+# The commands the suite runs (`hexapod_mjx.cli.main` in-process and in subprocesses) point JAX's
+# cache at HEXAPOD_JAX_CACHE (`commands.startup`): the same directory.
+os.environ["HEXAPOD_JAX_CACHE"] = str(_CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 # XLA's cheapest optimization level (`jax_disable_most_optimizations`) for the suite's programs,

@@ -1,4 +1,4 @@
-"""Shared storage of generated C's local arrays (`runtime.c_storage`): arrays that are live at
+"""Shared storage of generated C's local arrays (`export.c_storage`): arrays that are live at
 the same time never overlap, the arenas are smaller than the arrays they hold, and the planned
 source computes what the unplanned one does (the native tick's parity with NumPy,
 tests/test_runtime_native_tick.py, runs on the planned source)."""
@@ -8,10 +8,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hexapod_mjx.runtime import bundle as B
-from hexapod_mjx.runtime import c_storage
+from hexapod_mjx.controllers.config import default_controller_or_thesis
+from hexapod_mjx.export import c_storage
+from hexapod_mjx.export.bundle import export_bundle
 from hexapod_mjx.runtime import native_tick as N
-from hexapod_mjx.runtime.commands import default_controller_file
 
 BODY = [
     "  double v1[4];",
@@ -41,7 +41,9 @@ def tick_body(tmp_path_factory):
 
     c_storage.share_storage = capture
     try:
-        B.export_bundle(tmp_path_factory.mktemp("bundle") / "b", default_controller_file(), native_tick=True)
+        export_bundle(
+            tmp_path_factory.mktemp("bundle") / "b", default_controller_or_thesis(), native_tick=True
+        )
     finally:
         c_storage.share_storage = original
     assert len(captured) == 3  # hexapod_tick_impl, then the update's readings and clamp

@@ -13,7 +13,10 @@ import numpy as np
 import pytest
 from jax.experimental.compilation_cache import compilation_cache
 
-from hexapod_mjx import bench, cli
+from hexapod_mjx import cli
+from hexapod_mjx.benchmarks import physics as bench
+from hexapod_mjx.commands import bench as bench_command
+from hexapod_mjx.identification import joint_resonances
 from hexapod_mjx.model import build_model, hexapod_mjcf
 from hexapod_mjx.params import HexapodParams, parameter_document, parameter_table
 
@@ -53,7 +56,7 @@ def test_info_reports_the_thesis_mass_and_heights(capsys):
 
 def test_info_resonances_match_the_leg_inertias():
     params = HexapodParams()
-    res = cli.joint_resonances(params)
+    res = joint_resonances(params)
     assert len(res) == 3
     for r in res:
         assert r["rotor_inertia"] == pytest.approx(params.actuator.armature, rel=1e-4)
@@ -143,8 +146,8 @@ def test_bench_parses_good_arguments():
 
 
 def test_bench_help_defaults_are_the_benchmark_defaults():
-    assert cli.BENCH_DEFAULT_BATCH_SIZES == ",".join(str(b) for b in bench.DEFAULT_BATCH_SIZES)
-    assert cli.BENCH_DEFAULT_SECONDS == bench.DEFAULT_SECONDS
+    assert bench_command.BENCH_DEFAULT_BATCH_SIZES == ",".join(str(b) for b in bench.DEFAULT_BATCH_SIZES)
+    assert bench_command.BENCH_DEFAULT_SECONDS == bench.DEFAULT_SECONDS
 
 
 def test_bench_prints_and_writes_the_results(monkeypatch, tmp_path, capsys):

@@ -44,6 +44,7 @@ def test_bad_files_are_refused_naming_the_field(tmp_path, edit, message):
 
 def test_the_shipped_tuned_gait_loads_and_is_the_walk_default(tmp_path):
     from hexapod_mjx import cli
+    from hexapod_mjx.commands.walk import walk_controller
 
     tuned = config.default_controller()
     assert tuned.controller.gait.pattern == "tripod" and tuned.controller != WalkingController()
@@ -52,16 +53,16 @@ def test_the_shipped_tuned_gait_loads_and_is_the_walk_default(tmp_path):
     assert tuned.metadata["comparison"]["speed_ratio"] >= 1.0
     assert tuned.metadata["heldout"]["tuned"]["falls"] == 0
     parser = cli.build_parser()
-    chosen = cli.walk_controller(parser.parse_args(["walk"]))
+    chosen = walk_controller(parser.parse_args(["walk"]))
     assert chosen.controller == tuned.controller and chosen.command == tuned.command
-    thesis = cli.walk_controller(parser.parse_args(["walk", "--params", "thesis", "--gait", "wave"]))
+    thesis = walk_controller(parser.parse_args(["walk", "--params", "thesis", "--gait", "wave"]))
     assert thesis.controller.gait.pattern == "wave"
     assert thesis.controller.gait.cycle_time == pytest.approx(1.5)
     assert thesis.command == config.NominalCommand()
     with pytest.raises(ValueError, match="--params thesis"):
-        cli.walk_controller(parser.parse_args(["walk", "--gait", "wave"]))
+        walk_controller(parser.parse_args(["walk", "--gait", "wave"]))
     path = tmp_path / "mine.json"
     config.save_controller(path, tuned.controller, tuned.command)
-    mine = cli.walk_controller(parser.parse_args(["walk", "--params", str(path), "--speed", "0.05"]))
+    mine = walk_controller(parser.parse_args(["walk", "--params", str(path), "--speed", "0.05"]))
     assert mine.controller == tuned.controller and mine.command.speed == 0.05
     assert cli.main(["walk", "--params", str(tmp_path / "missing.json")]) == 2

@@ -47,7 +47,7 @@ def quick_report(tmp_path_factory):
         "JAX_COMPILATION_CACHE_DIR": CACHE,
         "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "1",
     }
-    controllers = "default,residual,runtime"
+    controllers = "thesis,residual,runtime"
     command = [
         sys.executable,
         "-m",
@@ -73,11 +73,11 @@ def test_quick_report_writes_metrics_for_every_scenario(quick_report):
     # controller -> scenario -> metric -> {mean, std, n}; what is not available is skipped, with why
     runtime = runtime_eval.runtime_available() is None
     residual = evaluate.residual_policy() is not None
-    evaluated = ["default"] + (["residual"] if residual else []) + (["runtime"] if runtime else [])
+    evaluated = ["thesis"] + (["residual"] if residual else []) + (["runtime"] if runtime else [])
     assert list(metrics) == evaluated
     assert set(run["skipped"]) == {"residual", "runtime"} - set(evaluated)
     assert all(run["skipped"].values())
-    per = metrics["default"]
+    per = metrics["thesis"]
     expected = {s.name for s in battery.scenarios(battery.QUICK)} | {"sim_to_sim_c"}
     assert set(per) == expected == set(run["scenarios"])
     if residual:  # the whole battery, with the policy in the MJX and the C MuJoCo loops
@@ -258,14 +258,16 @@ def test_eval_options_are_checked_with_the_allowed_values(capsys):
     for argv, message in (
         (
             ["--controllers", "foo"],
-            "unknown controller 'foo'; allowed: a comma-separated list of default, tuned",
+            "unknown controller 'foo'; allowed: a comma-separated list of thesis, tuned",
         ),
-        (["--controllers", "default,default"], "default given more than once"),
+        (["--controllers", "thesis,default"], "thesis given more than once"),
         (["--dpi", "10"], "--dpi: 10: allowed range 30 to 300"),
         (["--gif-seconds", "x"], "--gif-seconds: 'x' is not a number"),
     ):
         with pytest.raises(SystemExit):
             parser.parse_args(["eval", *argv])
         assert message in capsys.readouterr().err
-    args = parser.parse_args(["eval", "--controllers", "default, gait.json", "--quick"])
-    assert args.controllers == ["default", "gait.json"] and args.quick
+    args = parser.parse_args(["eval", "--controllers", "thesis, gait.json", "--quick"])
+    assert args.controllers == ["thesis", "gait.json"] and args.quick
+    # "default", the thesis controller's name before the names of every command were one set
+    assert parser.parse_args(["eval", "--controllers", "default,tuned"]).controllers == ["thesis", "tuned"]

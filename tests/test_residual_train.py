@@ -219,7 +219,7 @@ def test_config_round_trips_and_its_reward_scales_reach_the_task():
 def test_command_line_overrides_reach_the_config_and_name_bad_fields():
     import argparse
 
-    from hexapod_mjx.training import train_cli
+    from hexapod_mjx.commands import train as train_cli
 
     parser = argparse.ArgumentParser()
     train_cli.add_arguments(parser)
@@ -306,20 +306,20 @@ def test_a_run_of_an_older_version_is_not_resumed_on_todays_defaults(tmp_path, c
 
 
 def test_the_comparison_command_names_what_a_run_lacks(tmp_path, capsys):
-    """``python -m hexapod_mjx.training.residual_eval RUN`` refuses a directory without the
+    """``hexapod residual-eval RUN`` refuses a directory without the
     checkpoint (the committed run directories hold no model) and a gain outside (0, 1]."""
     import shutil
 
-    from hexapod_mjx.training import residual_eval
+    from hexapod_mjx.cli import main
 
     committed = Path(__file__).parent.parent / "checkpoints" / "residual-r4-s0"
     run = shutil.copytree(committed, tmp_path / "r4", ignore=lambda d, f: ["state.pt"])
-    assert residual_eval.main([str(run)]) == 2
+    assert main(["residual-eval", str(run)]) == 2
     assert "has no state.pt" in capsys.readouterr().err
-    assert residual_eval.main([str(tmp_path / "none")]) == 2
+    assert main(["residual-eval", str(tmp_path / "none")]) == 2
     assert "has no meta.json, state.pt" in capsys.readouterr().err
     with pytest.raises(SystemExit):
-        residual_eval.main([str(run), "--residual-gain", "0"])
+        main(["residual-eval", str(run), "--residual-gain", "0"])
     assert "must be a finite number in (0, 1]" in capsys.readouterr().err
 
 
@@ -344,21 +344,20 @@ def test_the_comparison_command_refuses_a_bad_exported_policy(tmp_path, capsys):
     """``--policy`` names a missing file or a bad gain; ``--robots`` belongs to ``--policy``."""
     import shutil
 
-    from hexapod_mjx.training import residual_eval
+    from hexapod_mjx.cli import main
 
     shipped = Path(__file__).parent.parent / "checkpoints" / "residual_policy.json"
-    assert residual_eval.main(["--policy", str(tmp_path / "p.json")]) == 2
+    assert main(["residual-eval", "--policy", str(tmp_path / "p.json")]) == 2
     assert f"no {tmp_path / 'p.json'}, {tmp_path / 'p.npz'}" in capsys.readouterr().err
     doc = json.loads(shipped.read_text())
     (tmp_path / "p.json").write_text(json.dumps({**doc, "residual_gain": 0.0}))
     shutil.copy(shipped.with_suffix(".npz"), tmp_path / "p.npz")
-    assert residual_eval.main(["--policy", str(tmp_path / "p.json")]) == 2
+    assert main(["residual-eval", "--policy", str(tmp_path / "p.json")]) == 2
     assert "residual_gain" in capsys.readouterr().err
     (tmp_path / "p.json").write_text(json.dumps({**doc, "task": {**doc["task"], "push_force": -1.0}}))
-    assert residual_eval.main(["--policy", str(tmp_path / "p.json")]) == 2  # checked before building
+    assert main(["residual-eval", "--policy", str(tmp_path / "p.json")]) == 2  # checked before building
     assert "push_force" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        residual_eval.main([str(tmp_path), "--robots", "4"])
+    assert main(["residual-eval", str(tmp_path), "--robots", "4"]) == 2
     assert "--robots goes with --policy" in capsys.readouterr().err
 
 

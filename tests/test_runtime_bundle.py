@@ -9,12 +9,13 @@ import pytest
 
 from hexapod_mjx.cli import main
 from hexapod_mjx.controllers import config
+from hexapod_mjx.export.bundle import export_bundle
 from hexapod_mjx.runtime import bundle as B
 
 
 @pytest.fixture()
 def exported(tmp_path: pathlib.Path) -> pathlib.Path:
-    return B.export_bundle(tmp_path / "bundle", config.thesis_controller())
+    return export_bundle(tmp_path / "bundle", config.thesis_controller())
 
 
 def rehash(path: pathlib.Path) -> None:
@@ -103,7 +104,7 @@ def test_interface_mismatch_is_refused_naming_the_field(exported):
 
 def test_export_refuses_a_non_empty_directory(exported):
     with pytest.raises(ValueError, match="not empty"):
-        B.export_bundle(exported, config.thesis_controller())
+        export_bundle(exported, config.thesis_controller())
 
 
 def test_cli_export_and_refusal_to_run_a_tampered_bundle(tmp_path, capsys):
@@ -119,17 +120,15 @@ def test_cli_export_and_refusal_to_run_a_tampered_bundle(tmp_path, capsys):
 
 
 def test_export_defaults_to_the_tuned_gait_when_it_ships(monkeypatch):
-    from hexapod_mjx.runtime.commands import default_controller_file
-
     tuned = config.ControllerFile(config.thesis_controller().controller, config.NominalCommand(speed=0.2), {})
     monkeypatch.setattr(config, "default_controller", lambda: tuned)
-    assert default_controller_file() is tuned
+    assert config.default_controller_or_thesis() is tuned
 
     def missing():
         raise FileNotFoundError("checkpoints/tuned_gait.json")
 
     monkeypatch.setattr(config, "default_controller", missing)
-    assert default_controller_file() == config.thesis_controller()
+    assert config.default_controller_or_thesis() == config.thesis_controller()
 
 
 def test_the_shipped_policy_brings_its_training_metadata(tmp_path):
@@ -138,18 +137,18 @@ def test_the_shipped_policy_brings_its_training_metadata(tmp_path):
     run); an ONNX file without one gets None (the task's default scales)."""
     import shutil
 
-    from hexapod_mjx.runtime.commands import policy_training_metadata
+    from hexapod_mjx.runtime.policy import training_metadata
 
     shipped = pathlib.Path(__file__).parent.parent / "checkpoints" / "residual_policy.onnx"
-    doc = policy_training_metadata(str(shipped))
+    doc = training_metadata(str(shipped))
     assert doc == json.loads(shipped.with_suffix(".json").read_text())
     assert doc["format"] == "hexapod-mjx residual policy"
     assert {a["name"] for a in doc["action"]} == {"foot_offset", "current"}
     alone = shutil.copy(shipped, tmp_path / "policy.onnx")
-    assert policy_training_metadata(str(alone)) is None
+    assert training_metadata(str(alone)) is None
     (tmp_path / "policy.json").write_text(json.dumps({"format": "other"}))
     with pytest.raises(ValueError, match="not a residual policy metadata file"):
-        policy_training_metadata(str(alone))
+        training_metadata(str(alone))
 
 
 def test_cli_export_takes_the_policy_gain_from_its_metadata_or_the_option(tmp_path, capsys):

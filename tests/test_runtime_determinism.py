@@ -14,6 +14,7 @@ import pytest
 
 from hexapod_mjx import constants as C
 from hexapod_mjx.controllers import config, gait, residual, walking
+from hexapod_mjx.export.bundle import export_bundle
 from hexapod_mjx.runtime import bundle as B
 from hexapod_mjx.runtime.bringup import Stage, residual_fade, stage_at
 from hexapod_mjx.runtime.controller import RuntimeController
@@ -43,21 +44,19 @@ def _record(bundle_path: pathlib.Path, seed: int) -> tuple[pathlib.Path, pathlib
 def recorded(tmp_path_factory) -> tuple[pathlib.Path, pathlib.Path]:
     """A bundle of the thesis controller and the log of a mujoco run of it."""
     return _record(
-        B.export_bundle(tmp_path_factory.mktemp("runtime") / "bundle", config.thesis_controller()), 3
+        export_bundle(tmp_path_factory.mktemp("runtime") / "bundle", config.thesis_controller()), 3
     )
 
 
 @pytest.fixture(scope="module")
 def recorded_with_policy(tmp_path_factory) -> tuple[pathlib.Path, pathlib.Path]:
     """The same with a random residual MLP in the bundle (faded in while walking)."""
-    from hexapod_mjx.runtime.benchmarks import random_policy_onnx
+    from hexapod_mjx.benchmarks.runtime import random_policy_onnx
 
     root = tmp_path_factory.mktemp("runtime_policy")
     onnx = random_policy_onnx(root / "policy.onnx", hidden=(32,))
     scales = B.PolicyScales(0.02, 0.3, gain=0.7)
-    path = B.export_bundle(
-        root / "bundle", config.thesis_controller(), policy_onnx=onnx, policy_scales=scales
-    )
+    path = export_bundle(root / "bundle", config.thesis_controller(), policy_onnx=onnx, policy_scales=scales)
     return _record(path, 4)
 
 

@@ -12,9 +12,10 @@ import pytest
 import torch
 from test_runtime_bundle import edit_json, rehash
 
+from hexapod_mjx.benchmarks.runtime import random_policy_onnx
 from hexapod_mjx.controllers import config, residual
+from hexapod_mjx.export.bundle import export_bundle
 from hexapod_mjx.runtime import bundle as B
-from hexapod_mjx.runtime.benchmarks import random_policy_onnx
 from hexapod_mjx.runtime.bringup import Stage
 from hexapod_mjx.runtime.controller import RuntimeController
 from hexapod_mjx.runtime.loop import run_loop
@@ -35,7 +36,7 @@ def onnx_policy(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def policy_bundle(onnx_policy, tmp_path_factory):
-    path = B.export_bundle(
+    path = export_bundle(
         tmp_path_factory.mktemp("b") / "bundle",
         config.thesis_controller(),
         policy_onnx=onnx_policy,
@@ -70,11 +71,11 @@ def test_numpy_policy_equals_onnxruntime(policy_bundle):
 
 def test_policy_without_scales_or_wrong_size_is_refused(onnx_policy, tmp_path):
     with pytest.raises(ValueError, match="policy_scales are required"):
-        B.export_bundle(tmp_path / "a", config.thesis_controller(), policy_onnx=onnx_policy)
+        export_bundle(tmp_path / "a", config.thesis_controller(), policy_onnx=onnx_policy)
     small = torch.nn.Sequential(torch.nn.Linear(10, 36)).eval()
     torch.onnx.export(small, (torch.zeros(1, 10),), str(tmp_path / "small.onnx"), opset_version=18)
     with pytest.raises(ValueError, match="maps 10 -> 36; the residual task needs 118 -> 36"):
-        B.export_bundle(
+        export_bundle(
             tmp_path / "b",
             config.thesis_controller(),
             policy_onnx=tmp_path / "small.onnx",
@@ -151,7 +152,7 @@ def test_the_bundle_carries_the_residual_gain_to_the_runtime(onnx_policy, policy
     """A bundle exported at gain 0.6, on the readings of a gain-1 run (replayed), applies 0.6
     times its first walking action; the gain is read back from the interface."""
     gained = B.load_bundle(
-        B.export_bundle(
+        export_bundle(
             tmp_path / "g",
             config.thesis_controller(),
             policy_onnx=onnx_policy,

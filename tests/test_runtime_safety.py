@@ -9,6 +9,7 @@ import pytest
 
 from hexapod_mjx import kinematics
 from hexapod_mjx.controllers import config
+from hexapod_mjx.export.bundle import export_bundle
 from hexapod_mjx.runtime import bundle as B
 from hexapod_mjx.runtime.bringup import Stage
 from hexapod_mjx.runtime.controller import RuntimeController
@@ -54,7 +55,7 @@ class Faulty(MujocoHardware):
 
 @pytest.fixture(scope="module")
 def bundle(tmp_path_factory):
-    return B.load_bundle(B.export_bundle(tmp_path_factory.mktemp("b") / "bundle", config.thesis_controller()))
+    return B.load_bundle(export_bundle(tmp_path_factory.mktemp("b") / "bundle", config.thesis_controller()))
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +63,7 @@ def native_bundle(tmp_path_factory, native_cache):
     """The same bundle with tick.c: its walking ticks run the compiled update (`hexapod_update`),
     whose margin and current peak the supervisor reads instead of checking in NumPy."""
     out = tmp_path_factory.mktemp("native") / "bundle"
-    return B.load_bundle(B.export_bundle(out, config.thesis_controller(), native_tick=True))
+    return B.load_bundle(export_bundle(out, config.thesis_controller(), native_tick=True))
 
 
 def _run(bundle, fault: str, tmp_path, tick_backend: str = "numpy"):
@@ -251,7 +252,7 @@ def test_sigint_is_an_e_stop_with_a_summary(tmp_path):
     import sys
     import time
 
-    B.export_bundle(tmp_path / "b", config.thesis_controller())
+    export_bundle(tmp_path / "b", config.thesis_controller())
     cmd = [sys.executable, "-m", "hexapod_mjx.cli", "run", "--bundle", str(tmp_path / "b"), "--seconds", "60"]
     proc = subprocess.Popen(
         [*cmd, "--log", str(tmp_path / "run.log")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True

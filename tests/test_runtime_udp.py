@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from hexapod_mjx.controllers import config
+from hexapod_mjx.export.bundle import export_bundle
 from hexapod_mjx.runtime import bundle as B
 from hexapod_mjx.runtime import udp_protocol as P
 from hexapod_mjx.runtime.bringup import Stage
@@ -26,7 +27,7 @@ TICKS = 500  # 2 s: bring-up and half a second of walking
 
 @pytest.fixture(scope="module")
 def bundle(tmp_path_factory):
-    return B.load_bundle(B.export_bundle(tmp_path_factory.mktemp("b") / "bundle", config.thesis_controller()))
+    return B.load_bundle(export_bundle(tmp_path_factory.mktemp("b") / "bundle", config.thesis_controller()))
 
 
 def _hw_sim(*extra: str) -> tuple[subprocess.Popen, int]:

@@ -1,4 +1,4 @@
-"""The compiled tick backend (`runtime.xla_tick`): on the same recorded readings its currents,
+"""The compiled tick backend (`export.xla_tick`): on the same recorded readings its currents,
 actions and diagnostics equal the NumPy backend's, with and without a policy, and it repeats
 them bit for bit.
 
@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from hexapod_mjx.controllers import config
+from hexapod_mjx.export.bundle import export_bundle
 from hexapod_mjx.runtime import bundle as B
 from hexapod_mjx.runtime.bringup import Stage
 from hexapod_mjx.runtime.controller import RuntimeController
@@ -49,14 +50,14 @@ def _run(
 def _bundle(root: pathlib.Path, with_policy: bool, native_tick: bool = False) -> B.Bundle:
     """The thesis controller's bundle, with a random 118-64-64-36 policy if asked (and tick.c for
     the native backend if asked; `test_runtime_native_tick` shares these helpers)."""
-    from hexapod_mjx.runtime.benchmarks import random_policy_onnx
+    from hexapod_mjx.benchmarks.runtime import random_policy_onnx
 
     policy = dict(
         policy_onnx=random_policy_onnx(root / "policy.onnx", hidden=(64, 64)),
         policy_scales=B.PolicyScales(0.02, 0.3, gain=0.7),
     )
     cf = config.thesis_controller()
-    path = B.export_bundle(root / "bundle", cf, native_tick=native_tick, **(policy if with_policy else {}))
+    path = export_bundle(root / "bundle", cf, native_tick=native_tick, **(policy if with_policy else {}))
     return B.load_bundle(path)
 
 

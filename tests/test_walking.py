@@ -13,6 +13,7 @@ import pytest
 
 from hexapod_mjx import cli
 from hexapod_mjx import constants as C
+from hexapod_mjx.commands.walk import walk_controller, walk_gait
 from hexapod_mjx.controllers import gait, walking
 from hexapod_mjx.eval.walk import Segment, walk_rollout, walk_rollouts
 
@@ -47,7 +48,7 @@ def test_default_tripod_walk(tripod_walk):
     assert metrics["roll_max_abs"] <= 0.05  # thesis ch. 8: within 0.05 rad while walking
     assert metrics["pitch_max_abs"] <= 0.05
     assert metrics["roll_rms"] <= 0.01 and metrics["pitch_rms"] <= 0.01
-    tuned = cli.walk_controller(cli.build_parser().parse_args(["walk"])).controller
+    tuned = walk_controller(cli.build_parser().parse_args(["walk"])).controller
     assert abs(metrics["height_mean"] - tuned.robot.pose.standing_height) < 0.01
 
 
@@ -60,10 +61,10 @@ def test_walk_plot_is_written(tripod_walk):
 def test_walk_command_picks_a_cycle_time_each_gait_can_walk():
     parser = cli.build_parser()
     for pattern, cycle in (("tripod", 1.0), ("ripple", 1.0), ("wave", 1.5)):
-        g = cli._walk_gait(parser.parse_args(["walk", "--gait", pattern]))
+        g = walk_gait(parser.parse_args(["walk", "--gait", pattern]))
         assert g.pattern == pattern and g.cycle_time == pytest.approx(cycle)
     with pytest.raises(ValueError, match="cycle_time >= 1.500 s"):
-        cli._walk_gait(parser.parse_args(["walk", "--gait", "wave", "--cycle-time", "1.0"]))
+        walk_gait(parser.parse_args(["walk", "--gait", "wave", "--cycle-time", "1.0"]))
 
 
 SPEED = 0.1

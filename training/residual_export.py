@@ -31,11 +31,11 @@ from hexapod_mjx import constants as C
 from hexapod_mjx.controllers import residual
 from hexapod_mjx.controllers.config import controller_document
 from hexapod_mjx.params import to_dict
+from hexapod_mjx.provenance import source_commit
 from hexapod_mjx.runtime import bundle
 from hexapod_mjx.runtime import policy as policy_ops
 from hexapod_mjx.training.residual_train import Trainer, task_params
 
-FORMAT = "hexapod-mjx residual policy"
 SCHEMA = 1
 ONNX = "policy.onnx"
 OPS = "policy.npz"
@@ -68,7 +68,7 @@ def metadata(
     base = trainer.base
     history = trainer.history[-1] if trainer.history else {}
     return {
-        "format": FORMAT,
+        "format": policy_ops.METADATA_FORMAT,
         "schema": SCHEMA,
         **bundle.policy_interface(
             input_name,
@@ -93,7 +93,7 @@ def metadata(
         },
         "onnx_sha256": bundle.sha256(onnx_path),
         "package_version": bundle.package_version(),
-        **bundle.source_commit(),
+        **source_commit(),
     }
 
 

@@ -34,13 +34,14 @@ import numpy as np
 import torch
 from rsl_rl.runners import OnPolicyRunner
 
+from hexapod_mjx import provenance
 from hexapod_mjx.controllers import config as controller_config
 from hexapod_mjx.envs.hexapod_env import HexapodEnv
 from hexapod_mjx.envs.rsl_rl_env import RslRlVecEnv
 from hexapod_mjx.envs.task import TaskParams
 from hexapod_mjx.params import from_dict, to_dict
 from hexapod_mjx.training.residual_config import TrainConfig, rsl_rl_config
-from hexapod_mjx.training.tune import VERSIONED, run_metadata
+from hexapod_mjx.training.tune import run_metadata
 
 META = "meta.json"
 STATE = "state.pt"
@@ -335,7 +336,7 @@ def run(
         run_dir.mkdir(parents=True, exist_ok=True)
         meta = {
             "config": to_dict(cfg),
-            **run_metadata((*VERSIONED, "torch", "rsl-rl-lib")),
+            **run_metadata((*provenance.PACKAGES, "torch", "rsl-rl-lib")),
             "base_controller": f"checkpoints/{controller_config.DEFAULT_FILE}",
         }
         meta_path.write_text(json.dumps(meta, indent=2) + "\n")

@@ -28,11 +28,9 @@ import json
 import math
 import os
 import platform
-import subprocess
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from importlib import metadata as importlib_metadata
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from hexapod_mjx import provenance
 from hexapod_mjx.controllers import config as controller_config
 from hexapod_mjx.params import Validated, from_dict, param, to_dict
 from hexapod_mjx.sim import HexapodSim
@@ -55,7 +54,6 @@ from hexapod_mjx.training.tunable import TuningSpace, concrete
 
 METHODS = ("cmaes", "es", "grad")
 CHECKPOINT_SCHEMA = 1
-VERSIONED = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "hexapod-mjx")
 
 
 @dataclass(frozen=True)
@@ -104,35 +102,13 @@ def robots_per_generation(config: TuneConfig) -> int:
     return (config.population + 1) * config.seeds
 
 
-def run_metadata(packages: tuple[str, ...] = VERSIONED) -> dict[str, Any]:
+def run_metadata(packages: tuple[str, ...] = provenance.PACKAGES) -> dict[str, Any]:
     """What a run records about where it ran: package versions, source commit, machine."""
-    return {"versions": _versions(packages), "commit": _commit(), "machine": platform.platform()}
-
-
-def _versions(packages: tuple[str, ...] = VERSIONED) -> dict[str, str]:
-    out = {}
-    for name in packages:
-        try:
-            out[name] = importlib_metadata.version(name)
-        except importlib_metadata.PackageNotFoundError:
-            out[name] = "not installed"
-    return out
-
-
-def _commit() -> str:
-    """The source's git commit, ``+dirty`` when tracked files differ from it; "unknown" outside git."""
-    root = Path(__file__).resolve().parent.parent
-
-    def git(*args: str) -> str:
-        return subprocess.run(
-            ["git", *args], cwd=root, capture_output=True, text=True, timeout=10, check=True
-        ).stdout.strip()
-
-    try:
-        commit = git("rev-parse", "HEAD")
-        return commit + ("+dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
+    return {
+        "versions": provenance.installed_versions(packages),
+        "commit": provenance.commit_label(),
+        "machine": platform.platform(),
+    }
 
 
 class Tuner:

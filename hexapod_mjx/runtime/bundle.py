@@ -1,6 +1,7 @@
-"""The exported runtime bundle: one self-describing directory, validated completely on load.
+"""The runtime bundle: one self-describing directory, validated completely on load.
 
-Layout::
+`hexapod_mjx.export.bundle` writes it (at export, on the workstation); this module is what the
+runtime reads it with (NumPy only). Layout::
 
     manifest.json    format, schema, package version, commit, creation time, sha256 of every file
     controller.json  the controller parameter file (`hexapod_mjx.controllers.config`): every
@@ -12,26 +13,26 @@ Layout::
     policy.npz       the same policy as plain operations and weights (`runtime.policy`)
     tick.c           optional (``hexapod export`` writes it): the walking tick as C generated from
                      the jaxpr of the same controller and policy, and the loop's whole walking
-                     update with the safety limits (`runtime.tick_source`), for
+                     update with the safety limits (`export.tick_source`), for
                      ``tick_backend="native"``; it carries the sha256 of the controller.json,
                      interface.json and policy.npz it was generated from (`tick_parameters_sha256`)
 
 `load_bundle` refuses a bundle whose manifest, file set, hashes, parameters or interface do not
 match what this runtime derives from the same parameters, or whose tick.c was generated for other
 files, with an error that names the field. A bundle without tick.c (schema 1 as before) loads as
-it did; only the native tick backend needs the file.
+it did; only the native tick backend needs the file. The interface and hash derivations here
+(`interface_document`, `policy_interface`, `tick_parameters_sha256`) are the ones the writer
+writes with, so what is checked is what was written.
 """
 
 from __future__ import annotations
 
-import datetime
 import hashlib
 import importlib.metadata
 import json
 import math
 import os
 import pathlib
-import subprocess
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -39,7 +40,7 @@ import numpy as np
 from hexapod_mjx import constants as C
 from hexapod_mjx import kinematics
 from hexapod_mjx.controllers import residual
-from hexapod_mjx.controllers.config import ControllerFile, controller_document, parse_controller_document
+from hexapod_mjx.controllers.config import ControllerFile, parse_controller_document
 from hexapod_mjx.controllers.walking import WalkingController
 from hexapod_mjx.params import from_dict, to_dict
 from hexapod_mjx.runtime import policy as policy_ops
@@ -108,21 +109,6 @@ def package_version() -> str:
     return importlib.metadata.version(PACKAGE)
 
 
-def source_commit() -> dict[str, Any]:
-    """The git commit of the package source and whether its tree had changes ("unknown" outside git)."""
-    here = pathlib.Path(__file__).resolve().parent
-    try:
-        commit = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, check=True, timeout=10
-        ).stdout.strip()
-        status = subprocess.run(
-            ["git", "status", "--porcelain"], cwd=here, capture_output=True, text=True, check=True, timeout=10
-        ).stdout
-    except (OSError, subprocess.SubprocessError):
-        return {"commit": "unknown", "dirty": None}
-    return {"commit": commit, "dirty": bool(status.strip())}
-
-
 def sha256(path: str | os.PathLike) -> str:
     """Hex sha256 of a file."""
     digest = hashlib.sha256()
@@ -188,96 +174,8 @@ def tick_parameters_sha256(path: pathlib.Path) -> str:
     return digest.hexdigest()
 
 
-def tick_source(path: pathlib.Path) -> str:
-    """The C source of the walking tick and the loop's walking update for the bundle files
-    written in `path` (needs JAX; `tick_source.tick_c_source`).
-
-    It is generated from what `load_bundle` and `controller.RuntimeController` read back from
-    those files, so it closes over exactly the numbers the NumPy tick uses."""
-    from hexapod_mjx.runtime import xla_tick  # export side only: JAX
-    from hexapod_mjx.runtime.tick_source import tick_c_source
-
-    controller = parse_controller_document(_read_json(path / CONTROLLER), f"export: {CONTROLLER}")
-    interface = _read_json(path / INTERFACE)
-    ops = policy_ops.load_ops(path / POLICY_OPS) if (path / POLICY_OPS).is_file() else None
-    scales = None if interface["policy"] is None else policy_scales_of(interface["policy"])
-    params = xla_tick.TickParameters.of(
-        controller.controller,
-        np.asarray(controller.command.velocity, dtype=float),
-        np.asarray(interface["home_joint_angle"], dtype=float),
-        np.asarray(interface["home_motor_angle"], dtype=float),
-        ops,
-        scales,
-    )
-    safety = from_dict(SafetyLimits, interface.get("safety", {}))
-    return tick_c_source(params, tick_parameters_sha256(path), safety)
-
-
-def _write_json(path: pathlib.Path, doc: Any) -> None:
-    path.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
-
-
-def export_bundle(
-    out_dir: str | os.PathLike,
-    controller: ControllerFile,
-    safety: SafetyLimits | None = None,
-    bringup: BringUp | None = None,
-    policy_onnx: str | os.PathLike | None = None,
-    policy_scales: PolicyScales | None = None,
-    native_tick: bool = False,
-) -> pathlib.Path:
-    """Writes a bundle directory (refuses an existing non-empty one).
-
-    Args:
-      out_dir: the bundle directory to create.
-      controller: the controller parameters and nominal command (`controllers.config`).
-      safety, bringup: supervisor limits and bring-up stages (defaults when None).
-      policy_onnx: an rsl-rl-style ONNX residual policy (observation `residual.OBSERVATION_LAYOUT`,
-        118 in; action `residual.ACTION_LAYOUT`, 36 out), or None for the controller alone.
-      policy_scales: the action scales the policy was trained with (required with a policy).
-      native_tick: also write tick.c, the tick as generated C (`tick_source`; needs JAX, takes a
-        few seconds), for ``tick_backend="native"``.
-    """
-    out = pathlib.Path(out_dir)
-    if out.exists() and any(out.iterdir()):
-        raise ValueError(f"export: {out} exists and is not empty; choose a new bundle directory")
-    safety, bringup = safety or SafetyLimits(), bringup or BringUp()
-    policy_doc = None
-    ops = None
-    if policy_onnx is not None:
-        if policy_scales is None:
-            raise ValueError("export: policy_scales are required with a policy")
-        check_policy_scales(policy_scales, "export")
-        ops, input_name, output_name, n_in, n_out = policy_ops.ops_from_onnx(policy_onnx)
-        policy_doc = policy_interface(input_name, output_name, policy_scales)
-        if (n_in, n_out) != (policy_doc["observation_size"], policy_doc["action_size"]):
-            raise ValueError(
-                f"export: policy {policy_onnx} maps {n_in} -> {n_out}; the residual task needs "
-                f"{policy_doc['observation_size']} -> {policy_doc['action_size']}"
-            )
-        policy_ops.MlpPolicy(ops, n_in, n_out)  # checks the chain's shapes
-    out.mkdir(parents=True, exist_ok=True)
-    _write_json(out / CONTROLLER, controller_document(*controller))
-    _write_json(out / INTERFACE, interface_document(controller.controller, safety, bringup, policy_doc))
-    if ops is not None:
-        policy_ops.save_self_contained(policy_onnx, out / POLICY_ONNX)
-        policy_ops.save_ops(out / POLICY_OPS, ops)
-    if native_tick:
-        (out / TICK_C).write_text(tick_source(out), encoding="utf-8")
-    files = sorted(p.name for p in out.iterdir())
-    manifest = {
-        "format": FORMAT,
-        "schema": SCHEMA,
-        "package_version": package_version(),
-        **source_commit(),
-        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "files": {name: sha256(out / name) for name in files},
-    }
-    _write_json(out / MANIFEST, manifest)
-    return out
-
-
-def _read_json(path: pathlib.Path) -> Any:
+def read_json(path: pathlib.Path) -> Any:
+    """A bundle file's JSON (ValueError naming the file when it is not readable)."""
     try:
         return json.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
@@ -287,7 +185,7 @@ def _read_json(path: pathlib.Path) -> Any:
 def _check_manifest(path: pathlib.Path) -> dict[str, Any]:
     if not (path / MANIFEST).is_file():
         raise ValueError(f"bundle {path}: no {MANIFEST}; not a runtime bundle")
-    manifest = _read_json(path / MANIFEST)
+    manifest = read_json(path / MANIFEST)
     where = f"bundle {path}: {MANIFEST}"
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
         raise ValueError(f"{where}: 'format' must be {FORMAT!r}")
@@ -342,8 +240,8 @@ def load_bundle(path: str | os.PathLike) -> Bundle:
     if not path.is_dir():
         raise ValueError(f"bundle {path}: not a directory")
     manifest = _check_manifest(path)
-    controller = parse_controller_document(_read_json(path / CONTROLLER), f"bundle {path}: {CONTROLLER}")
-    interface = _read_json(path / INTERFACE)
+    controller = parse_controller_document(read_json(path / CONTROLLER), f"bundle {path}: {CONTROLLER}")
+    interface = read_json(path / INTERFACE)
     where = f"bundle {path}: {INTERFACE}"
     if not isinstance(interface, dict):
         raise ValueError(f"{where}: must be a JSON object")

@@ -2,9 +2,10 @@
 
 The walking stage calls `controllers.walking.walking_step` with ``xp = numpy`` in float64: the
 same source as training, never a copy. With ``tick_backend="xla"`` it calls the same source traced
-with ``xp = jax.numpy`` and compiled ahead of time (`xla_tick`, imported only then: the default
-runtime imports no JAX). With ``tick_backend="native"`` it calls the bundle's tick.c, C generated
-at export from the jaxpr of that same traced function (`c_codegen`), compiled and loaded here
+with ``xp = jax.numpy`` and compiled ahead of time (`hexapod_mjx.export.xla_tick`, imported only
+then, in the constructor: no runtime module imports JAX, and this backend needs the workstation
+stack). With ``tick_backend="native"`` it calls the bundle's tick.c, C generated at export from
+the jaxpr of that same traced function (`export.c_codegen`), compiled and loaded here
 (`native_tick`, NumPy and a C compiler, no JAX): the fastest path (8-14 us a call on a warm
 cache; docs/BENCHMARKS.md). The bring-up stages stay NumPy with every backend. Everything depends
 on the tick number and the readings only (no clocks, no randomness), so a replayed log repeats
@@ -44,7 +45,8 @@ class RuntimeController:
     Args:
       bundle: the loaded bundle.
       tick_backend: ``"numpy"`` (default); ``"xla"``: the walking stage (and the policy) as one
-        function compiled here, at construction, by `xla_tick.XlaWalkingTick` (needs JAX);
+        function compiled here, at construction, by `export.xla_tick.XlaWalkingTick` (needs JAX:
+        it is imported from the export package only then);
         ``"native"``: the same function as the bundle's generated C (tick.c, written by
         ``hexapod export``), compiled here by `native_tick.NativeWalkingTick` (needs a C compiler).
     """
@@ -83,7 +85,7 @@ class RuntimeController:
         self.compiled_tick = None
         self._walk = self._walk_numpy
         if tick_backend == "xla":
-            from hexapod_mjx.runtime import xla_tick  # JAX: only for this backend
+            from hexapod_mjx.export import xla_tick  # export side, JAX: only for this backend
 
             self.compiled_tick = xla_tick.XlaWalkingTick(
                 xla_tick.TickParameters.of(

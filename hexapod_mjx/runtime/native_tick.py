@@ -1,8 +1,9 @@
 """The walking tick as native code: the optional ``tick_backend="native"`` of the runtime (NumPy only).
 
-The bundle's ``tick.c`` is C generated mechanically (`runtime.tick_source`, `runtime.c_codegen`)
-from the jaxpr of the function the xla backend compiles (`xla_tick.tick_function`: the walking
-controller, the policy, every parameter closed over), so the control law still has one source.
+The bundle's ``tick.c`` is C generated mechanically at export (`hexapod_mjx.export.tick_source`,
+`export.c_codegen`) from the jaxpr of the function the xla backend compiles
+(`export.xla_tick.tick_function`: the walking controller, the policy, every parameter closed
+over), so the control law still has one source.
 This module compiles that file once with the system C compiler into a shared library, loads it
 with `ctypes` and calls it once per walking tick on preallocated NumPy buffers::
 
@@ -10,10 +11,11 @@ with `ctypes` and calls it once per walking tick on preallocated NumPy buffers::
     hexapod_update(carry, counts (36,) int32, inputs, outputs, guard (20,))
 
 ``hexapod_update`` (`NativeWalkingTick.update`) is the runtime loop's whole walking update in one
-call: encoder counts to angles, the sensor margin, the tick, the current clamp (`tick_source`).
+call: encoder counts to angles, the sensor margin, the tick, the current clamp
+(`export.tick_source`).
 
 The packed layouts (`INPUT_LAYOUT`, `OUTPUT_LAYOUT`, `GUARD_LAYOUT`) are defined here, without JAX,
-and shared with `xla_tick`. Compiler: ``cc`` (or ``$CC``) with `FLAGS`: ``-O2`` without
+and shared with `export.xla_tick`. Compiler: ``cc`` (or ``$CC``) with `FLAGS`: ``-O2`` without
 ``-ffast-math`` and with ``-ffp-contract=off`` (every operation rounded as written, NaNs propagated)
 and without ``-march=native`` (the same code on every machine of one architecture). Libraries are
 cached in ``~/.cache/hexapod-mjx/native`` (or ``$HEXAPOD_NATIVE_CACHE``) under the sha256 of the
@@ -236,7 +238,7 @@ class NativeWalkingTick(TickBuffers):
         self._tick.argtypes = (pointer, pointer, pointer)
         self._tick.restype = ctypes.c_int
         self._arguments = tuple(a.ctypes.data_as(pointer) for a in (self.carry, self.inputs, self.outputs))
-        # the loop's whole walking update (`tick_source`), in sources generated with safety limits
+        # the loop's whole walking update (`export.tick_source`), in sources generated with safety limits
         self.counts = np.zeros(2 * C.NUM_JOINTS, np.int32)  # packed encoder counts (`SensorBuffer.counts`)
         self.guard = np.zeros(layout_size(GUARD_LAYOUT))
         self.guarded = {name: self.guard[s] for name, s in layout_slices(GUARD_LAYOUT).items()}
@@ -267,7 +269,7 @@ class NativeWalkingTick(TickBuffers):
         return self.current
 
     def update(self) -> np.ndarray:
-        """The loop's whole walking update (`tick_source`) on `counts` and the other `inputs`:
+        """The loop's whole walking update (`export.tick_source`) on `counts` and the other `inputs`:
         the readings' angles from the counts, `step`, the guard values (`GUARD_LAYOUT`), this
         tick's angles as the next one's previous angles. Returns the currents (18,) (a view).
 

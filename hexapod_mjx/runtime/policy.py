@@ -17,6 +17,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+# ``hexapod train``'s policy metadata (``policy.json`` beside the ONNX file and its ``policy.npz``)
+METADATA_FORMAT = "hexapod-mjx residual policy"
 BINARY_OPS = ("Sub", "Div", "Add", "Mul", "MatMul")
 UNARY_OPS = ("Elu", "Relu", "Tanh", "Identity")
 OPS = (*BINARY_OPS, "Gemm", *UNARY_OPS)
@@ -197,3 +199,23 @@ class MlpPolicy:
                 np.copyto(out, x)
             x = out
         return x
+
+
+def training_metadata(policy_onnx: str | os.PathLike) -> dict[str, Any] | None:
+    """The metadata that ``hexapod train`` writes beside its ONNX file, under the same name with
+    ``.json`` (``export/policy.json``, or ``checkpoints/residual_policy.json`` for the shipped
+    copy), or None when there is none.
+
+    Raises:
+      ValueError: the ``.json`` beside it is not a residual policy metadata file.
+    """
+    import json
+    import pathlib
+
+    path = pathlib.Path(policy_onnx).with_suffix(".json")
+    if not path.is_file():
+        return None
+    doc = json.loads(path.read_text(encoding="utf-8"))
+    if not isinstance(doc, dict) or doc.get("format") != METADATA_FORMAT:
+        raise ValueError(f"{path} is not a residual policy metadata file")
+    return doc

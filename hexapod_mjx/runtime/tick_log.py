@@ -92,12 +92,19 @@ def read_log(path: str | os.PathLike) -> tuple[dict[str, Any], np.ndarray]:
     data = open(path, "rb").read() if os.path.exists(path) else b""
     if data[: len(MAGIC)] != MAGIC:
         raise ValueError(f"{path}: not a hexapod-mjx tick log (magic {MAGIC!r} missing)")
-    (length,) = struct.unpack_from("<I", data, len(MAGIC))
-    start = len(MAGIC) + 4 + length
-    header = json.loads(data[len(MAGIC) + 4 : start].decode("utf-8"))
-    if header.get("schema") != SCHEMA:
-        raise ValueError(f"{path}: log schema {header.get('schema')!r}; this version reads {SCHEMA}")
-    dtype = np.dtype([tuple(f) if len(f) == 2 else (f[0], f[1], tuple(f[2])) for f in header["record"]])
+    try:
+        (length,) = struct.unpack_from("<I", data, len(MAGIC))
+        start = len(MAGIC) + 4 + length
+        header = json.loads(data[len(MAGIC) + 4 : start].decode("utf-8"))
+        schema = header.get("schema")
+    except (struct.error, UnicodeDecodeError, json.JSONDecodeError, AttributeError):
+        raise ValueError(f"{path}: not a hexapod-mjx tick log (its header does not read)") from None
+    if schema != SCHEMA:
+        raise ValueError(f"{path}: log schema {schema!r}; this version reads {SCHEMA}")
+    try:
+        dtype = np.dtype([tuple(f) if len(f) == 2 else (f[0], f[1], tuple(f[2])) for f in header["record"]])
+    except (KeyError, TypeError, ValueError):
+        raise ValueError(f"{path}: the header's record layout does not read") from None
     if dtype != RECORD:
         raise ValueError(f"{path}: the record layout differs from this version's")
     body = len(data) - start

@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import contextlib
 import datetime
-import importlib.metadata
 import math
 import os
 import platform
@@ -53,15 +52,15 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from jax.experimental.compilation_cache import compilation_cache
-from mujoco import mjx
 from mujoco import rollout as mj_rollout
 
 from hexapod_mjx import constants as C
 from hexapod_mjx.controllers import gait, walking
 from hexapod_mjx.eval.walk import Segment, closed_loop_scan, command_schedule
+from hexapod_mjx.mjx_import import mjx
 from hexapod_mjx.model import build_model
 from hexapod_mjx.params import HexapodParams
-from hexapod_mjx.runtime.benchmarks import cpu_model
+from hexapod_mjx.provenance import cpu_model, installed_versions
 from hexapod_mjx.sim import HexapodSim
 
 DEFAULT_BATCH_SIZES = (1, 64, 256, 1024)
@@ -70,7 +69,6 @@ DEFAULT_STEPS_PER_CALL = 100
 # Initial states per `mujoco.rollout` call, per thread: enough chunks to balance the threads.
 ROLLOUT_STATES_PER_THREAD = 32
 WALK_VX = 0.12  # m/s forward command of the controller paths
-_VERSION_PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "hexapod-mjx")
 
 
 def _as_float32(tree: Any) -> Any:
@@ -337,16 +335,6 @@ def _peak_rss_mb() -> float:
     return rss / 2**20 if sys.platform == "darwin" else rss / 1024  # bytes on macOS, KB on Linux
 
 
-def _versions() -> dict[str, str]:
-    versions = {}
-    for name in _VERSION_PACKAGES:
-        try:
-            versions[name] = importlib.metadata.version(name)
-        except importlib.metadata.PackageNotFoundError:
-            versions[name] = "not installed"
-    return versions
-
-
 def _check_arguments(batch_sizes: Sequence[int], seconds: float, steps_per_call: int) -> tuple[int, ...]:
     sizes = tuple(batch_sizes)
     if not sizes or any(isinstance(b, bool) or not isinstance(b, (int, np.integer)) or b < 1 for b in sizes):
@@ -496,7 +484,7 @@ def run_benchmark(
             "jax_backend": jax.default_backend(),
             "jax_devices": [str(d) for d in jax.devices()],
         },
-        "versions": _versions(),
+        "versions": installed_versions(),
         "model": {
             "nq": m.nq,
             "nv": m.nv,

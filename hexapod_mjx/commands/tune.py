@@ -19,13 +19,13 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from hexapod_mjx.commands.args import positive_float_arg, refuse, write_json_result
+
 DEFAULT_ROOT = Path("checkpoints")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``hexapod tune``."""
-    from hexapod_mjx.cli import positive_float_arg
-
     parser.add_argument("--method", choices=("cmaes", "es", "grad"), default="cmaes")
     parser.add_argument("--budget-minutes", type=positive_float_arg, default=10.0, metavar="M")
     parser.add_argument("--seed", type=int, default=0)
@@ -109,24 +109,22 @@ class _Progress:
 
 def run(args: argparse.Namespace) -> int:
     """Runs ``hexapod tune``; prints the JSON summary to stdout."""
-    from hexapod_mjx.cli import write_json_result
-
     with contextlib.redirect_stdout(sys.stderr):
         from hexapod_mjx.training import tune
 
         if args.resume:
             run_dir = Path(args.resume)
-            config = tune.load_checkpoint(run_dir)[0]
+            try:
+                config = tune.load_checkpoint(run_dir)[0]
+            except (ValueError, OSError) as e:  # no run there, or one this version cannot read
+                return refuse("tune", e)
         else:
             config = config_from_args(args)
             run_dir = (
                 Path(args.run_dir) if args.run_dir else DEFAULT_ROOT / f"tune-{config.method}-s{config.seed}"
             )
         if not args.resume and (run_dir / "meta.json").exists():
-            print(
-                f"hexapod tune: {run_dir} already holds a run; --resume it or pick --run-dir", file=sys.stderr
-            )
-            return 2
+            return refuse("tune", f"{run_dir} already holds a run; --resume it or pick --run-dir")
         with _Progress(config.budget_minutes * 60.0, config.method) as progress:
             result = tune.run(
                 config,

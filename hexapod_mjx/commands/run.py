@@ -1,132 +1,31 @@
-"""The ``hexapod export``, ``hexapod run`` and ``hexapod hw-sim`` subcommands (see `hexapod_mjx.cli`).
+"""``hexapod run``: a bundle in the NumPy runtime on mujoco, udp or replay hardware.
 
-    hexapod export --out DIR [--params FILE] [--policy FILE.onnx] [--no-native-tick]
     hexapod run --bundle DIR --hardware mujoco|udp|replay [--seconds T] [--log FILE] [--json FILE]
-        [--tick-backend numpy|xla|native]
-    hexapod hw-sim [--bundle DIR] [--port 9870] [--loss 0.1]
+        [--tick-backend numpy|xla|native] [--realtime] [--spin-us US]
 
-``run`` prints a live status line to stderr and the summary JSON to stdout; its exit status is 0
-for a run without faults, 3 when the supervisor stopped it (the summary names the cause).
+Prints a live status line to stderr and the summary JSON to stdout; its exit status is 0 for a
+run without faults, 2 for a refused bundle, log or hardware, 3 when the supervisor stopped it
+(the summary names the cause). It imports the runtime only (no JAX or torch) unless
+``--tick-backend xla`` asks for JAX.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import pathlib
 import signal
 import sys
 from typing import Any
+
+from hexapod_mjx.commands.args import nonnegative_float_arg, refuse, write_json_result
+from hexapod_mjx.commands.args import positive_float_arg as _positive
 
 DEFAULT_PORT = 9870
 HARDWARE = ("mujoco", "udp", "replay")
 
 
-# --- export --------------------------------------------------------------------------------------
-def add_export_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options of ``hexapod export``."""
-    from hexapod_mjx.cli import unit_fraction_arg  # here: hexapod_mjx.cli imports us
-
-    parser.add_argument("--out", required=True, metavar="DIR", help="the bundle directory to create")
-    parser.add_argument(
-        "--params",
-        metavar="FILE",
-        help="controller parameter file (default: the tuned gait checkpoints/tuned_gait.json when "
-        "installed, else the thesis controller)",
-    )
-    parser.add_argument("--policy", metavar="FILE.onnx", help="residual policy exported by rsl-rl (optional)")
-    parser.add_argument(
-        "--residual-gain",
-        type=unit_fraction_arg,
-        default=None,
-        metavar="G",
-        help="share of the policy's residual to apply, in (0, 1] (default: the policy metadata's "
-        "residual_gain, else 1)",
-    )
-    parser.add_argument(
-        "--no-native-tick",
-        action="store_true",
-        help="do not write tick.c, the walking tick as generated C (`hexapod run --tick-backend native` "
-        "then refuses the bundle)",
-    )
-
-
-def default_controller_file():
-    """The tuned default gait when it ships, else the thesis controller."""
-    from hexapod_mjx.controllers import config
-
-    try:
-        return config.default_controller()
-    except FileNotFoundError:
-        return config.thesis_controller()
-
-
-def policy_training_metadata(policy_onnx: str) -> dict | None:
-    """The metadata that ``hexapod train`` writes beside its ONNX file, under the same name with
-    ``.json`` (``export/policy.json``, or ``checkpoints/residual_policy.json`` for the shipped
-    copy), or None."""
-    path = pathlib.Path(policy_onnx).with_suffix(".json")
-    if not path.is_file():
-        return None
-    doc = json.loads(path.read_text(encoding="utf-8"))
-    if not isinstance(doc, dict) or doc.get("format") != "hexapod-mjx residual policy":
-        raise ValueError(f"export: {path} is not a residual policy metadata file")
-    return doc
-
-
-def run_export(args: argparse.Namespace) -> int:
-    """Writes the bundle and prints its manifest (exit 0; 2 when an input is refused).
-
-    With a policy from ``hexapod train`` (its ``.json`` metadata beside the ONNX file), the action
-    scales, the residual gain and, unless ``--params`` is given, the base controller come from
-    that file, so the bundle runs the policy on the controller it was trained on; other ONNX files
-    get the residual task's default scales. ``--residual-gain`` overrides the gain."""
-    from hexapod_mjx.controllers import config
-    from hexapod_mjx.runtime import bundle
-
-    trained = policy_training_metadata(args.policy) if args.policy else None
-    if args.params:
-        controller = config.load_controller(args.params)
-    elif trained is not None:
-        controller = config.parse_controller_document(
-            trained["base_controller"], "policy metadata base_controller"
-        )
-    else:
-        controller = default_controller_file()
-    scales = None
-    if trained is not None:
-        scales = bundle.policy_scales_of(trained)
-    elif args.policy:
-        from hexapod_mjx.envs.task import TaskParams  # the scales the residual task trains with
-
-        task = TaskParams()
-        scales = bundle.PolicyScales(task.foot_offset_scale, task.current_scale)
-    if args.residual_gain is not None:
-        if scales is None:
-            print("hexapod export: --residual-gain needs --policy", file=sys.stderr)
-            return 2
-        scales = scales._replace(gain=args.residual_gain)
-    try:
-        out = bundle.export_bundle(
-            args.out,
-            controller,
-            policy_onnx=args.policy,
-            policy_scales=scales,
-            native_tick=not args.no_native_tick,
-        )
-    except ValueError as e:  # a refused input (it names the field): one line, exit 2
-        print(f"hexapod export: {e}", file=sys.stderr)
-        return 2
-    print(json.dumps(bundle.load_bundle(out).manifest, indent=2))
-    return 0
-
-
-# --- run -----------------------------------------------------------------------------------------
-def add_run_arguments(parser: argparse.ArgumentParser) -> None:
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``hexapod run``."""
-    from hexapod_mjx.cli import nonnegative_float_arg  # here: hexapod_mjx.cli imports us
-    from hexapod_mjx.cli import positive_float_arg as _positive
     from hexapod_mjx.runtime.controller import TICK_BACKENDS
 
     parser.add_argument("--bundle", required=True, metavar="DIR", help="bundle from hexapod export")
@@ -164,7 +63,7 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
         "--tick-backend",
         choices=TICK_BACKENDS,
         default="numpy",
-        help="the walking tick in NumPy, compiled by XLA at startup (needs JAX; see runtime.xla_tick), "
+        help="the walking tick in NumPy, compiled by XLA at startup (needs JAX; see export.xla_tick), "
         "or the bundle's generated C compiled at startup (needs a C compiler; see runtime.native_tick)",
     )
 
@@ -180,7 +79,7 @@ def _hardware(args: argparse.Namespace, robot: Any, dt: float):
         timeout = args.udp_timeout or (dt if args.free_run else 0.5 * dt)
         return UdpHardware(args.host, args.port, receive_timeout=timeout)
     if not args.replay:
-        raise SystemExit("hexapod run: --hardware replay needs --replay LOG")
+        raise ValueError("--hardware replay needs --replay LOG")
     from hexapod_mjx.runtime.replay_backend import ReplayHardware
 
     return ReplayHardware(args.replay)
@@ -226,9 +125,8 @@ def _request_realtime(args: argparse.Namespace, paced: bool) -> None:
         )
 
 
-def run_run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> int:
     """Loads the bundle, runs the loop, prints the summary (exit 0; 2 refused; 3 safety stop)."""
-    from hexapod_mjx.cli import write_json_result  # here: hexapod_mjx.cli imports us
     from hexapod_mjx.runtime import bundle as bundle_module
     from hexapod_mjx.runtime import loop
     from hexapod_mjx.runtime.controller import RuntimeController
@@ -242,11 +140,14 @@ def run_run(args: argparse.Namespace) -> int:
         print(f"hexapod run: refusing to run: {e}", file=sys.stderr)
         return 2
     if args.tick_backend == "xla":
-        from hexapod_mjx.runtime import xla_tick
+        from hexapod_mjx.export import xla_tick
 
         xla_tick.prefer_inline_execution()  # before the controller starts JAX
     controller = RuntimeController(bundle, tick_backend=args.tick_backend)
-    hardware = _hardware(args, controller.robot, controller.dt)
+    try:
+        hardware = _hardware(args, controller.robot, controller.dt)
+    except (ValueError, OSError) as e:  # a replay log that is missing or not one
+        return refuse("run", e)
     ticks = len(hardware.records) if args.hardware == "replay" else int(round(args.seconds / controller.dt))
     paced = not args.free_run
     try:
@@ -290,33 +191,3 @@ def run_run(args: argparse.Namespace) -> int:
         print(file=sys.stderr)
     write_json_result(out, args.json)
     return 3 if result.faults != Fault.NONE else 0
-
-
-# --- hw-sim --------------------------------------------------------------------------------------
-def add_hw_sim_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options of ``hexapod hw-sim``."""
-    from hexapod_mjx.cli import positive_float_arg, probability_arg  # here: hexapod_mjx.cli imports us
-
-    parser.add_argument("--bundle", metavar="DIR", help="simulate this bundle's robot (default: nominal)")
-    parser.add_argument("--host", default="127.0.0.1")
-    parser.add_argument("--port", type=int, default=DEFAULT_PORT, help="0: any free port (printed)")
-    parser.add_argument(
-        "--loss", type=probability_arg, default=0.0, help="drop each datagram with this probability"
-    )
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--idle-timeout", type=positive_float_arg, default=10.0, metavar="S")
-
-
-def run_hw_sim(args: argparse.Namespace) -> int:
-    """Serves the simulated robot until idle; prints its counters."""
-    from hexapod_mjx.params import HexapodParams
-    from hexapod_mjx.runtime.hw_sim import serve
-
-    robot = HexapodParams()
-    if args.bundle:
-        from hexapod_mjx.runtime.bundle import load_bundle
-
-        robot = load_bundle(args.bundle).controller.controller.robot
-    counters = serve(robot, args.host, args.port, args.loss, args.seed, args.idle_timeout)
-    print(json.dumps(counters), flush=True)
-    return 0

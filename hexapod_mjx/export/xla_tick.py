@@ -32,9 +32,11 @@ Even so one call costs 0.2-0.6 ms inside the loop; for tick compute p99 <= 100 u
 at export, and `native_tick` runs it without JAX and without thread hand-offs (docs/BENCHMARKS.md).
 
 The packed layouts (`INPUT_LAYOUT`, `OUTPUT_LAYOUT`) and `info_views` are defined in
-`native_tick` (no JAX) and shared by both compiled backends. Only `controller.RuntimeController`
-(and `c_codegen`, at export) imports this module, and only when the backend is selected: the
-default runtime imports no JAX.
+`runtime.native_tick` (no JAX) and shared by both compiled backends. This module is part of the
+export package because it needs JAX: `export.tick_source` traces its `tick_function` at export,
+and `runtime.controller.RuntimeController` imports it only when the xla backend is selected, inside
+its constructor, so no runtime module imports JAX and ``--tick-backend xla`` needs the workstation
+stack (JAX) on the machine that runs it.
 """
 
 from __future__ import annotations

@@ -1,12 +1,13 @@
 """The ``hexapod eval`` subcommand: the evaluation battery and its report.
 
-    hexapod eval [--controllers default,tuned,residual,runtime] [--out DIR] [--quick] [--seed N]
+    hexapod eval [--controllers thesis,tuned,residual,runtime] [--out DIR] [--quick] [--seed N]
                  [--dpi N] [--gif-seconds S]
 
-Runs `battery.scenarios` for each available controller (`evaluate.CONTROLLERS`; the others are
-listed with the reason they were skipped) and writes the report (`report.write_report`) to DIR.
-Progress goes to stderr; stdout gets the paths written, as JSON. Heavy imports (jax, mujoco)
-happen inside `run_eval`, after ``MUJOCO_GL`` is set for offscreen rendering.
+Runs `battery.scenarios` for each available controller of `CONTROLLERS` (resolved by
+`evaluate.resolve_controller`; the others are listed with the reason they were skipped) and
+writes the report (`report.write_report`) to DIR. Progress goes to stderr; stdout gets the
+paths written, as JSON. Heavy imports (jax, mujoco) happen inside `run`, after ``MUJOCO_GL``
+is set for offscreen rendering.
 """
 
 from __future__ import annotations
@@ -17,16 +18,21 @@ import json
 import os
 import sys
 import time
-from collections.abc import Callable
 
-CONTROLLERS = ("default", "tuned", "residual", "runtime")  # see hexapod_mjx.eval.evaluate
-DEFAULT_CONTROLLERS = ",".join(CONTROLLERS)
+from hexapod_mjx.commands.args import ranged_arg, refuse
+from hexapod_mjx.controllers.config import NAMED_CONTROLLERS
+
+# The names every command reads (thesis, tuned) and the two only an evaluation has.
+CONTROLLERS = (*NAMED_CONTROLLERS, "residual", "runtime")
+# Earlier versions called the thesis controller "default"; read as "thesis".
+RENAMED = {"default": "thesis"}
 
 
 def controllers_arg(text: str) -> list[str]:
-    """Parses ``--controllers`` ("default,tuned"): names of `CONTROLLERS` or controller files
-    (*.json), each once; argparse reports errors under the option name."""
-    names = [n.strip() for n in text.split(",") if n.strip()]
+    """Parses ``--controllers`` ("thesis,tuned"): names of `CONTROLLERS` or controller files
+    (*.json), each once; argparse reports errors under the option name. ``default``, the
+    thesis controller's earlier name, is read as ``thesis``."""
+    names = [RENAMED.get(n.strip(), n.strip()) for n in text.split(",") if n.strip()]
     allowed = (
         f"allowed: a comma-separated list of {', '.join(CONTROLLERS)} or controller files ending in .json"
     )
@@ -41,33 +47,15 @@ def controllers_arg(text: str) -> list[str]:
     return names
 
 
-def ranged_arg(convert: Callable[[str], float], lo: float, hi: float) -> Callable[[str], float]:
-    """An argparse type: `convert` (int or float) of the text, within [lo, hi]; argparse reports
-    errors under the option name."""
-
-    def parse(text: str) -> float:
-        try:
-            value = convert(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"{text!r} is not {'an integer' if convert is int else 'a number'}"
-            ) from None
-        if not lo <= value <= hi:
-            raise argparse.ArgumentTypeError(f"{text}: allowed range {lo:g} to {hi:g}")
-        return value
-
-    return parse
-
-
-def add_eval_arguments(parser: argparse.ArgumentParser) -> None:
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``hexapod eval``."""
     parser.add_argument(
         "--controllers",
         type=controllers_arg,
         default=list(CONTROLLERS),
         metavar="A,B,...",
-        help="controllers to evaluate: default (thesis), tuned, residual, runtime, or controller files "
-        f"(*.json); unavailable ones are skipped with a note (default: {DEFAULT_CONTROLLERS})",
+        help="controllers to evaluate: thesis, tuned, residual, runtime, or controller files "
+        f"(*.json); unavailable ones are skipped with a note (default: {','.join(CONTROLLERS)})",
     )
     parser.add_argument(
         "--out", default="eval_report", metavar="DIR", help="report folder (default: eval_report)"
@@ -96,9 +84,17 @@ def add_eval_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def run_eval(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> int:
     """Runs the battery and writes the report; exit status 0, or 1 when every controller was
     skipped (argparse exits with 2 on a bad --controllers)."""
+    from hexapod_mjx.controllers import config
+
+    for name in args.controllers:  # a controller file is the user's: refuse it before any work
+        if name not in CONTROLLERS:
+            try:
+                config.load_controller(name)
+            except (ValueError, OSError) as e:
+                return refuse("eval", e)
     if sys.platform.startswith("linux"):
         os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering of the GIF (eval.render)
     with contextlib.redirect_stdout(sys.stderr):

@@ -1,9 +1,9 @@
 """Benchmarks of the runtime (they print JSON; not tests): tick compute time and sim-to-sim walking.
 
-    python -m hexapod_mjx.runtime.benchmarks tick [--seconds S] [--backends numpy,xla,native] [--cpu N]
+    hexapod bench-runtime tick [--seconds S] [--backends numpy,xla,native] [--cpu N]
         [--hardware mujoco,udp] [--priority P] [--spin-us US,...] [--policy FILE.onnx]
         [--native-update compiled,python] [--json FILE]
-    python -m hexapod_mjx.runtime.benchmarks sim2sim [--seeds 10] [--seconds 10] [--json FILE]
+    hexapod bench-runtime sim2sim [--seeds 10] [--seconds 10] [--json FILE]
 
 ``tick``: the update of one tick (`loop.LoopResult.compute_ns`: counts to angles, supervisor,
 controller, command limit) on the `mujoco` backend, free-running, in the walking stage, for the
@@ -33,15 +33,11 @@ for the same controller, command and number of robots (speed after the first gai
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import datetime
 import gc
-import importlib.metadata
 import itertools
 import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -51,44 +47,14 @@ from typing import Any
 
 import numpy as np
 
+from hexapod_mjx import provenance
+from hexapod_mjx.export.bundle import export_bundle
 from hexapod_mjx.runtime import bundle as B
 from hexapod_mjx.runtime.bringup import Stage
 from hexapod_mjx.runtime.controller import TICK_BACKENDS, RuntimeController
 from hexapod_mjx.runtime.loop import percentile_us, pin_process, run_loop, summary, wait_until
 from hexapod_mjx.runtime.mujoco_backend import MujocoHardware
 from hexapod_mjx.runtime.udp_backend import UdpHardware
-
-NATIVE_UPDATES = ("compiled", "python")  # the native backend's walking update (`tick_benchmark`)
-
-
-def _installed_version(package: str) -> str | None:
-    try:
-        return importlib.metadata.version(package)
-    except importlib.metadata.PackageNotFoundError:
-        return None
-
-
-def cpu_model() -> str:
-    """The CPU's model name (Linux: /proc/cpuinfo; elsewhere `platform.processor`)."""
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
-def _machine() -> dict[str, Any]:
-    versions = {p: _installed_version(p) for p in ("numpy", "mujoco", "jax", "jaxlib", "hexapod-mjx")}
-    return {
-        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "cpu_count": os.cpu_count(),
-        "cpu_model": cpu_model(),
-        "python": platform.python_version(),
-        "versions": versions,
-    }
 
 
 def machine_gaps(
@@ -305,10 +271,8 @@ def tick_benchmark(
     ``hexapod_update``; ``python``: the Python update around ``hexapod_tick``). The policy: the
     ONNX file `policy` from ``hexapod train`` (its scales from the metadata beside it; e.g. the
     shipped ``checkpoints/residual_policy.onnx``), or None for `random_policy_onnx`."""
-    from hexapod_mjx.runtime.commands import (
-        default_controller_file,
-        policy_training_metadata,
-    )
+    from hexapod_mjx.controllers import config
+    from hexapod_mjx.runtime.policy import training_metadata
 
     sim_cpu = None
     if cpu is not None:
@@ -316,15 +280,15 @@ def tick_benchmark(
         sim_cpu = others[0] if others else None
         pin_process(cpu)
     if "xla" in backends:
-        from hexapod_mjx.runtime import xla_tick
+        from hexapod_mjx.export import xla_tick
 
         xla_tick.prefer_inline_execution()
 
-    base = default_controller_file()
+    base = config.default_controller_or_thesis()
     fast_robot = base.controller.robot.replace(sim=dict(sim_dt=0.001, ctrl_dt=0.001))
     fast = base._replace(controller=dataclasses.replace(base.controller, robot=fast_robot))
     results: dict[str, Any] = {
-        "machine": _machine(),
+        "machine": provenance.machine(),
         "pinned_cpu": cpu,
         "fifo_priority": priority,
         "machine_gaps": machine_gaps(),
@@ -335,7 +299,7 @@ def tick_benchmark(
             onnx = random_policy_onnx(Path(tmp) / "policy.onnx")
             scales = B.PolicyScales(0.02, 0.3)
         else:
-            trained = policy_training_metadata(str(policy))
+            trained = training_metadata(str(policy))
             if trained is None:
                 raise ValueError(f"tick benchmark: {policy} has no hexapod train metadata beside it")
             onnx = policy
@@ -343,7 +307,7 @@ def tick_benchmark(
         results["policy"] = str(policy) if policy is not None else "random (random_policy_onnx)"
         for name, cf in (("bundle rate", base), ("1 kHz", fast)):
             for with_policy in (False, True):
-                path = B.export_bundle(
+                path = export_bundle(
                     Path(tmp) / f"{name}-{with_policy}".replace(" ", "_"),
                     cf,
                     policy_onnx=onnx if with_policy else None,
@@ -425,15 +389,15 @@ def _runtime_runs(
 
 def sim_to_sim(seeds: int, seconds: float) -> dict[str, Any]:
     """The default bundle on mujoco and udp (one run per seed) against MJX (`seeds` robots)."""
-    from hexapod_mjx.runtime.commands import default_controller_file
+    from hexapod_mjx.controllers import config
 
-    cf = default_controller_file()
+    cf = config.default_controller_or_thesis()
     with tempfile.TemporaryDirectory() as tmp:
-        path = B.export_bundle(Path(tmp) / "bundle", cf)
+        path = export_bundle(Path(tmp) / "bundle", cf)
         bundle = B.load_bundle(path)
         walk_seconds = seconds - bundle.bringup.walk_start() - bundle.bringup.command_ramp_seconds
         mjx = _mjx_speed(cf.controller, cf.command, seeds, walk_seconds)
-        out: dict[str, Any] = {"machine": _machine(), "controller": cf.metadata, "mjx": mjx}
+        out: dict[str, Any] = {"machine": provenance.machine(), "controller": cf.metadata, "mjx": mjx}
         for hardware in ("mujoco", "udp"):
             runs = _runtime_runs(path, hardware, seeds, seconds, cf.controller.robot.pose.standing_height)
             speeds = np.array([r["speed_mps"] for r in runs])
@@ -445,84 +409,3 @@ def sim_to_sim(seeds: int, seconds: float) -> dict[str, Any]:
                 "falls": sum(r["fell"] for r in runs),
             }
     return out
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Command line: ``tick`` or ``sim2sim``; prints the JSON (and writes --json FILE)."""
-    parser = argparse.ArgumentParser(prog="python -m hexapod_mjx.runtime.benchmarks")
-    parser.add_argument("which", choices=("tick", "sim2sim"))
-    parser.add_argument("--seconds", type=float, default=None)
-    parser.add_argument("--seeds", type=int, default=10)
-    parser.add_argument("--json", metavar="FILE")
-    parser.add_argument(
-        "--backends",
-        default=",".join(TICK_BACKENDS),
-        help=f"tick: the tick backends to time, comma-separated (of {', '.join(TICK_BACKENDS)})",
-    )
-    parser.add_argument("--cpu", type=int, default=None, help="tick: pin the process to this CPU first")
-    parser.add_argument(
-        "--priority",
-        type=int,
-        default=None,
-        choices=range(1, 100),
-        metavar="1-99",
-        help="tick: run each loop under SCHED_FIFO at this priority",
-    )
-    parser.add_argument(
-        "--hardware",
-        default="mujoco",
-        help="tick: hardware backends, comma-separated (mujoco: in-process; udp: hexapod hw-sim in "
-        "another process, on another CPU than --cpu)",
-    )
-    parser.add_argument(
-        "--spin-us",
-        default="0",
-        metavar="US,...",
-        help="tick: the paced loops busy-wait the last US microseconds of each period; one run each "
-        "(e.g. 0,1000: sleeping, and never sleeping at 1 kHz)",
-    )
-    parser.add_argument(
-        "--policy",
-        type=Path,
-        default=None,
-        metavar="FILE.onnx",
-        help="tick: the policy from hexapod train (default: a random 118-256-128-36 one)",
-    )
-    parser.add_argument(
-        "--native-update",
-        default="compiled",
-        metavar="PATH,...",
-        help="tick: the native backend's walking update, comma-separated; one run each (compiled: "
-        "one call of the generated hexapod_update; python: the Python update around hexapod_tick)",
-    )
-    args = parser.parse_args(argv)
-    if args.which == "tick":
-        updates = tuple(u for u in args.native_update.split(",") if u)
-        if not updates or set(updates) - set(NATIVE_UPDATES):
-            parser.error(f"--native-update {args.native_update!r}; allowed: {', '.join(NATIVE_UPDATES)}")
-        backends = tuple(b for b in args.backends.split(",") if b)
-        unknown = sorted(set(backends) - set(TICK_BACKENDS))
-        if unknown or not backends:
-            parser.error(f"--backends {args.backends!r}; allowed: {', '.join(TICK_BACKENDS)}")
-        hardware = tuple(h for h in args.hardware.split(",") if h)
-        if not hardware or set(hardware) - {"mujoco", "udp"}:
-            parser.error(f"--hardware {args.hardware!r}; allowed: mujoco, udp")
-        from hexapod_mjx.cli import nonnegative_float_arg
-
-        try:
-            spins = tuple(nonnegative_float_arg(v) for v in args.spin_us.split(","))
-        except argparse.ArgumentTypeError as e:
-            parser.error(f"--spin-us {args.spin_us!r}: comma-separated microseconds; {e}")
-        results = tick_benchmark(
-            args.seconds or 6.0, backends, args.cpu, hardware, args.priority, spins, args.policy, updates
-        )
-    else:
-        results = sim_to_sim(args.seeds, args.seconds or 12.0)
-    from hexapod_mjx.cli import write_json_result
-
-    write_json_result(results, args.json)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

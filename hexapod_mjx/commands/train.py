@@ -9,8 +9,8 @@ held-out comparison against the base alone.
 At the end the policy is exported (``<run-dir>/export``: policy.onnx, policy.json,
 recorded_observations.npz; `residual_export`) and compared with the base controller on
 held-out robots (`residual_eval.compare`); the JSON summary goes to stdout and to
-``<run-dir>/summary.json``. JAX's persistent compilation cache (``--jax-cache``) makes a second
-run skip most of the 1-2 minute compilation.
+``<run-dir>/summary.json``. JAX's persistent compilation cache (``--jax-cache``, `startup`) makes a
+second run skip most of the 1-2 minute compilation.
 """
 
 from __future__ import annotations
@@ -19,18 +19,17 @@ import argparse
 import contextlib
 import json
 import math
-import os
 import sys
 from pathlib import Path
 from typing import Any
 
+from hexapod_mjx.commands.args import positive_float_arg, unit_fraction_arg
+
 DEFAULT_ROOT = Path("checkpoints")
-DEFAULT_JAX_CACHE = os.path.join(os.path.expanduser("~"), ".cache", "hexapod-mjx", "jax")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``hexapod train``."""
-    from hexapod_mjx.cli import positive_float_arg, unit_fraction_arg
 
     parser.add_argument("--budget-minutes", type=positive_float_arg, default=60.0, metavar="M")
     parser.add_argument("--seed", type=int, default=0)
@@ -51,7 +50,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="share of the residual a deployment applies, in (0, 1]: written to the exported "
         "metadata and used by the held-out comparison (default 1: as trained)",
     )
-    parser.add_argument("--jax-cache", default=DEFAULT_JAX_CACHE, metavar="DIR", help="'' to disable")
     parser.add_argument(
         "--set",
         action="append",
@@ -140,10 +138,6 @@ def progress_line(row: dict[str, float], budget_s: float) -> str:
 def run(args: argparse.Namespace) -> int:
     """Runs ``hexapod train``; prints the JSON summary to stdout."""
     with contextlib.redirect_stdout(sys.stderr):
-        import jax
-
-        if args.jax_cache:
-            jax.config.update("jax_compilation_cache_dir", args.jax_cache)
         from hexapod_mjx.training import residual_eval, residual_export, residual_train
 
         try:

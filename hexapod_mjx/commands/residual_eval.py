@@ -1,0 +1,131 @@
+"""``hexapod residual-eval``: the held-out comparison of a residual policy with its base alone
+(`hexapod_mjx.training.residual_eval.compare`), for a checkpointed ``hexapod train`` run or an
+exported policy, at a residual gain and on a reset stream of one's choice, writing into neither.
+
+    hexapod residual-eval RUN_DIR [--residual-gain G] [--seed S] [--seconds S] [--json FILE]
+    hexapod residual-eval --policy POLICY.json [--robots N] [--residual-gain G] [--seed S]
+
+Prints the JSON on stdout; a refused input (a run or policy that is missing or does not
+validate, ``--robots`` without ``--policy``) is one line on stderr and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import sys
+from pathlib import Path
+from typing import Any
+
+from hexapod_mjx.commands.args import (
+    positive_float_arg,
+    positive_int_arg,
+    refuse,
+    unit_fraction_arg,
+    write_json_result,
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``hexapod residual-eval``."""
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("run_dir", type=Path, nargs="?", help="a hexapod train run")
+    source.add_argument("--policy", type=Path, metavar="JSON", help="an exported policy.json")
+    parser.add_argument(
+        "--residual-gain",
+        type=unit_fraction_arg,
+        default=None,
+        metavar="G",
+        help="share of the residual applied (default: 1 for a run, the policy's own with --policy)",
+    )
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="reset key stream (default: the held-out stream training never draws)",
+    )
+    parser.add_argument("--seconds", type=positive_float_arg, default=12.0, metavar="S")
+    parser.add_argument(
+        "--robots",
+        type=positive_int_arg,
+        default=None,
+        metavar="N",
+        help="batch size with --policy (default: the policy's training batch)",
+    )
+    parser.add_argument("--json", metavar="FILE", help="also write the results to FILE")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Runs the comparison; prints the JSON (exit 0; 2 for a refused input)."""
+    if args.robots is not None and args.policy is None:
+        return refuse("residual-eval", "--robots goes with --policy (a run compares on its own batch)")
+    with contextlib.redirect_stdout(sys.stderr):  # stdout carries only the JSON (mujoco.mjx prints there)
+        results = _command_results(args)
+    if isinstance(results, int):
+        return results
+    write_json_result(results, args.json)
+    return 0
+
+
+def _command_results(args: Any) -> dict[str, Any] | int:
+    """The comparison `run` asked for, or the exit status 2 of a refused input (said on stderr)."""
+    from hexapod_mjx.envs.rsl_rl_env import RslRlVecEnv
+    from hexapod_mjx.training import residual_train
+    from hexapod_mjx.training.residual_eval import HELDOUT_SEED, compare, exported_actor
+
+    if args.seed is None:
+        args.seed = HELDOUT_SEED
+
+    if args.policy is not None:
+        from hexapod_mjx.envs.hexapod_env import HexapodEnv
+        from hexapod_mjx.envs.task import TaskParams
+        from hexapod_mjx.eval.evaluate import residual_policy
+        from hexapod_mjx.params import from_dict
+
+        npz = args.policy.with_suffix(".npz")
+        missing = [str(f) for f in (args.policy, npz) if not f.is_file()]
+        if missing:
+            print(f"hexapod residual-eval: no {', '.join(missing)}", file=sys.stderr)
+            return 2
+        try:  # the loader `hexapod eval` uses: scales, gain, operations, base controller checked
+            base, policy, doc = residual_policy(str(args.policy))
+            if "task" not in doc:
+                raise ValueError("has no 'task'")
+            task = from_dict(TaskParams, doc["task"], f"{args.policy}: task")
+        except (ValueError, KeyError) as e:
+            print(f"hexapod residual-eval: {args.policy}: {e}", file=sys.stderr)
+            return 2
+        gain = policy.residual_gain if args.residual_gain is None else args.residual_gain
+        robots = args.robots or int(doc.get("training", {}).get("config", {}).get("num_envs", 256))
+        described = {"policy": str(args.policy), "robots": robots}
+        env = RslRlVecEnv(HexapodEnv(task, ctrl=base.controller), num_envs=robots)
+        actor = exported_actor(policy.ops)
+    else:
+        run_dir = args.run_dir
+        needed = (residual_train.META, residual_train.STATE)
+        missing = [name for name in needed if not (run_dir / name).is_file()]
+        if missing:
+            print(f"hexapod residual-eval: {run_dir} has no {', '.join(missing)}", file=sys.stderr)
+            return 2
+        try:
+            cfg = residual_train.stored_config(run_dir)
+        except ValueError as e:
+            print(f"hexapod residual-eval: {e}", file=sys.stderr)
+            return 2
+        gain = 1.0 if args.residual_gain is None else args.residual_gain
+        trainer = residual_train.Trainer(cfg, run_dir)
+        trainer.restore()  # reads the run only: rsl-rl opens its TensorBoard writer in learn()
+        env, actor = trainer.env, trainer.runner.alg.actor.eval()
+        described = {"run_dir": str(run_dir), "iterations": trainer.iteration}
+    return {
+        **described,
+        "seed": args.seed,
+        "heldout": compare(
+            env,
+            actor,
+            args.seconds,
+            args.seed,
+            log=lambda s: print(f"[eval] {s}", file=sys.stderr),
+            residual_gain=gain,
+        ),
+    }

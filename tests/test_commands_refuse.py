@@ -1,0 +1,99 @@
+"""Every ``hexapod`` command refuses bad arguments and files the same way: exit status 2 and one
+line that names what is wrong on stderr (argparse adds its usage lines above its own), never a
+traceback. Each case is refused before any compilation or simulation, so the file is quick."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from hexapod_mjx.cli import COMMANDS
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    """Files that are not what a command expects: text, a broken JSON, a controller file with a
+    value out of range."""
+    d = tmp_path_factory.mktemp("bad")
+    (d / "text.bin").write_text("hello, not a log")
+    (d / "broken.json").write_text("{")
+    doc = {"format": "hexapod-mjx controller", "schema": 1, "controller": {"gait": {"cycle_time": -1.0}}}
+    (d / "range.json").write_text(json.dumps(doc))
+    (d / "bundle").mkdir()
+    return d
+
+
+# (argv, text the last line of stderr must contain); {d} is the fixture's folder
+CASES = [
+    (["walk", "--seconds", "-1"], "--seconds: '-1': must be a finite number > 0"),
+    (["walk", "--batch", "0"], "batch sizes must be integers >= 1"),
+    (["walk", "--speed", "nan"], "NominalCommand.speed = nan"),
+    (["walk", "--params", "{d}/missing.json"], "No such file"),
+    (["walk", "--params", "{d}/broken.json"], "not valid JSON"),
+    (["walk", "--params", "{d}/range.json"], "cycle_time"),
+    (["walk", "--gait", "wave"], "use them with --params thesis"),
+    (["bench", "--batch-sizes", "0"], "batch sizes must be integers >= 1"),
+    (["bench", "--seconds", "x"], "'x' is not a number"),
+    (["tune", "--budget-minutes", "0"], "must be a finite number > 0"),
+    (["tune", "--resume", "{d}/missing"], "not a tuning checkpoint"),
+    (["train", "--resume", "{d}/missing"], "--resume"),
+    (["train", "--residual-gain", "2"], "in (0, 1]"),
+    (["residual-eval", "--policy", "{d}/missing.json"], "no "),
+    (["residual-eval", "{d}", "--robots", "4"], "--robots goes with --policy"),
+    (["eval", "--controllers", "nobody"], "unknown controller 'nobody'"),
+    (["eval", "--controllers", "{d}/missing.json"], "No such file"),
+    (["eval", "--dpi", "10"], "allowed range 30 to 300"),
+    (["export", "--out", "{d}/out", "--params", "{d}/range.json"], "cycle_time"),
+    (["export", "--out", "{d}/out", "--residual-gain", "0.5"], "--residual-gain needs --policy"),
+    (["run", "--bundle", "{d}/missing"], "not a directory"),
+    (["run", "--bundle", "{d}/bundle"], "refusing to run"),
+    (["run", "--bundle", "{d}/bundle", "--seconds", "-2"], "must be a finite number > 0"),
+    (["hw-sim", "--bundle", "{d}/missing"], "not a directory"),
+    (["hw-sim", "--loss", "1"], "in [0, 1)"),
+    (["bench-runtime", "tick", "--backends", "foo"], "allowed: a comma-separated list of numpy"),
+    (["bench-runtime", "tick", "--spin-us", "-1"], "comma-separated microseconds"),
+    (["info", "--xml"], "expected one argument"),
+]
+
+
+def test_every_command_has_a_refusal_case():
+    assert {c.name for c in COMMANDS} == {argv[0] for argv, _ in CASES}
+
+
+@pytest.mark.parametrize(("argv", "message"), CASES, ids=[" ".join(a) for a, _ in CASES])
+def test_bad_input_is_one_line_and_exit_status_2(files, argv, message):
+    argv = [a.format(d=files) for a in argv]
+    done = subprocess.run(
+        [sys.executable, "-m", "hexapod_mjx.cli", *argv], capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode == 2, (done.returncode, done.stderr[-2000:])
+    assert "Traceback" not in done.stderr, done.stderr[-2000:]
+    last = done.stderr.strip().splitlines()[-1]
+    assert message.format(d=files) in last, done.stderr
+    assert last.startswith(f"hexapod {argv[0]}"), last
+
+
+def test_a_file_that_is_not_a_tick_log_is_refused_by_replay(files, tmp_path):
+    """``hexapod run --hardware replay`` with a file that is not a tick log (a traceback on
+    f985752): one line naming the file, before the loop starts."""
+    from hexapod_mjx.controllers import config
+    from hexapod_mjx.export.bundle import export_bundle
+
+    bundle = export_bundle(tmp_path / "b", config.thesis_controller(), native_tick=False)
+    for log in (files / "text.bin", files / "missing.log"):
+        argv = ["run", "--bundle", str(bundle), "--hardware", "replay", "--replay", str(log)]
+        done = subprocess.run(
+            [sys.executable, "-m", "hexapod_mjx.cli", *argv], capture_output=True, text=True, timeout=120
+        )
+        assert done.returncode == 2 and "Traceback" not in done.stderr, done.stderr[-2000:]
+        assert done.stderr.strip().splitlines() == [
+            f"hexapod run: {log}: not a hexapod-mjx tick log (magic b'HXTICKLG' missing)"
+        ]
+    truncated = tmp_path / "truncated.log"
+    truncated.write_bytes(b"HXTICKLG\xff\xff")
+    argv = ["run", "--bundle", str(bundle), "--hardware", "replay", "--replay", str(truncated)]
+    done = subprocess.run([sys.executable, "-m", "hexapod_mjx.cli", *argv], capture_output=True, text=True)
+    assert done.returncode == 2 and "its header does not read" in done.stderr, done.stderr[-2000:]
