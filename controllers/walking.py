@@ -65,8 +65,14 @@ class WalkingParams(Validated):
 
 
 @dataclass(frozen=True)
-class WalkingController:
-    """All parameters of the controller (static: they are closed over, not traced)."""
+class WalkingController(Validated):
+    """All parameters of the controller: the robot and the parameter groups of each layer.
+
+    A JAX pytree like every parameter class (`hexapod_mjx.params.Validated`): under
+    ``jax.jit(f)(ctrl, ...)`` its float parameters are traced (the robot's only through its
+    pose, `HexapodParams`) and its structure (gait pattern, force distribution, iteration counts,
+    the robot's model) is static, so controllers that differ only in their numbers share one
+    compiled program; closed over instead, every number is a constant of the program."""
 
     robot: HexapodParams = field(default_factory=HexapodParams)
     gait: gait.GaitParams = field(default_factory=gait.GaitParams)

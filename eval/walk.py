@@ -21,8 +21,10 @@ from hexapod_mjx.controllers import gait, residual, walking
 from hexapod_mjx.envs.randomize import random_pose
 from hexapod_mjx.envs.task import TaskParams, fallen
 from hexapod_mjx.eval import metrics as M
-from hexapod_mjx.params import PoseParams, float_leaves, with_float_leaves
+from hexapod_mjx.params import PoseParams, register_pytrees
 from hexapod_mjx.sim import HexapodSim, PhysicsVariation, roll_pitch_from_quat, yaw_from_quat
+
+register_pytrees()  # `closed_loop_scan` passes the controller to its jitted loop as a pytree
 
 
 @dataclasses.dataclass(frozen=True)
@@ -246,14 +248,14 @@ def closed_loop_scan(
       policy: optional residual policy (`policy_step` every tick, its action added as in
         `envs.hexapod_env.HexapodEnv`).
 
-    Compiled once per structure: the controller's float parameters (`params.float_leaves`: gait,
-    joint, body, contact and walking parameters; the robot stays static) and the policy's
-    weights are traced arguments, so controllers that differ only in their numbers (the
-    thesis's and a tuned gait) and policies of one architecture share one program; the robot
-    (model, terrain), dtype, the integer/string/bool settings, the policy's operation kinds and
-    shapes and whether there are pushes select it (the last `MAX_PROGRAMS` are kept).
+    Compiled once per structure: the controller is a pytree argument whose float parameters
+    (gait, joint, body, contact and walking parameters and the robot's pose; the rest of the
+    robot is static, `HexapodParams`) are traced, and so are the policy's weights, so
+    controllers that differ only in their numbers (the thesis's and a tuned gait) and policies
+    of one architecture share one program; the controller's treedef (the robot's model and
+    terrain, the integer/string/bool settings), dtype, the policy's operation kinds and shapes
+    and whether there are pushes select it (the last `MAX_PROGRAMS` are kept).
     """
-    leaves, static = float_leaves(ctrl, static=_static_path)
     structure = None
     if policy is not None:
         kinds = tuple(
@@ -262,33 +264,26 @@ def closed_loop_scan(
         structure = (kinds, policy.foot_offset_scale, policy.current_scale, policy.residual_gain)
     # the standing pose only sets the model's home keyframe, which stepping does not read
     model = dataclasses.replace(sim.params, pose=PoseParams())
-    key = (model, jnp.dtype(sim.dtype).name, static, structure, force is None)
+    key = (model, jnp.dtype(sim.dtype).name, jax.tree_util.tree_structure(ctrl), structure, force is None)
     run = _PROGRAMS.get(key)
     if run is None:
-        run = _closed_loop_program(sim, ctrl, policy)
+        run = _closed_loop_program(sim, policy)
         while len(_PROGRAMS) >= MAX_PROGRAMS:
             _PROGRAMS.pop(next(iter(_PROGRAMS)))
         _PROGRAMS[key] = run
     weights = None if policy is None else [op.constant for op in policy.ops]
     home = (sim.home_qpos[sim.link_qpos], sim.home_qpos[sim.rotor_qpos])
-    return run(leaves, weights, home, state, cstate, commands, force)
+    return run(ctrl, weights, home, state, cstate, commands, force)
 
 
-def _static_path(path: tuple[str, ...]) -> bool:
-    """What selects a compiled closed loop: the robot (model, terrain, timing, actuators and
-    sensors) but its standing pose, which the controller reads as parameters."""
-    return len(path) == 2 and path[0] == "robot" and path[1] != "pose"
-
-
-def _closed_loop_program(sim: HexapodSim, template: walking.WalkingController, policy_template):
-    """The jitted closed loop of `closed_loop_scan` for controllers shaped like `template` and
-    policies shaped like `policy_template` (None: no policy)."""
+def _closed_loop_program(sim: HexapodSim, policy_template):
+    """The jitted closed loop of `closed_loop_scan` for policies shaped like `policy_template`
+    (None: no policy); each controller structure is its own trace of it."""
     contact = jax.vmap(sim.foot_contact)
-    dt = template.robot.sim.ctrl_dt
 
     @jax.jit
-    def run(leaves, weights, home, state, cstate, commands, force):
-        ctrl = with_float_leaves(template, leaves)
+    def run(ctrl, weights, home, state, cstate, commands, force):
+        dt = ctrl.robot.sim.ctrl_dt  # static: the robot's timing is treedef data
         tick = jax.vmap(lambda s, m, c, res: walking.walking_step(s, m, c, ctrl, jnp, res))
         policy = None
         if policy_template is not None:

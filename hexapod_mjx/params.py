@@ -8,13 +8,21 @@ generated from this metadata (``hexapod info --params``); a test keeps the two i
 
 Validation runs at construction: a value outside its range raises ``ValueError`` naming the
 field, the value and the allowed range. Nothing is clamped.
+
+Every parameter class (a subclass of `Validated`) is a JAX pytree: its float fields (a
+``tuple[float, ...]`` field is a tuple of leaves) and its nested parameter groups are children,
+its structural fields (ints, strings, bools, and fields marked ``metadata=STATIC``) are static
+treedef data, so ``jax.jit(f)(ctrl)`` traces a controller's numbers and compiles once for every
+set of the same structure. This module does not import JAX (the NumPy runtime imports it); see
+`register_pytrees` for how the classes get registered.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
+import sys
+import typing
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -91,18 +99,85 @@ def _concrete(value: Any) -> Any:
     return float(value) if hasattr(value, "aval") else value
 
 
-class Validated:
-    """Mixin: checks every field against its metadata after construction.
+STATIC = {"static": True}  # field metadata: a static (treedef) field of the pytree, see `Validated`
 
-    Fields holding JAX tracers (a parameter under ``jax.grad`` or ``vmap``, as gait tuning
-    does) cannot be range-checked and are accepted as they are, and the cross-field checks are
-    skipped for an object holding any; they are checked when a concrete parameter set is built
-    from them."""
+_PENDING: list[type] = []  # parameter classes not yet registered with JAX (`register_pytrees`)
+
+
+def register_pytrees() -> None:
+    """Registers every parameter class defined so far as a JAX pytree (imports JAX).
+
+    The mechanism, without importing JAX here: each `Validated` subclass is queued when it is
+    defined; the queue is registered (a) by this function, which the JAX-side modules that pass
+    parameters to traced functions call when they are imported (`hexapod_mjx.eval.walk`,
+    `hexapod_mjx.training.tunable`), and (b) by the first construction of any parameter object
+    once JAX is imported (``"jax" in sys.modules``), so classes defined later register too. A
+    process that never imports JAX (the runtime) never registers anything. Idempotent.
+    """
+    import jax
+
+    while _PENDING:
+        _register(jax, _PENDING.pop(0))
+
+
+def _is_child(f: dataclasses.Field, hint: Any) -> bool:
+    """Whether field `f` (declared type `hint`) is a pytree child: a nested parameter group, a
+    float or a tuple of floats, unless its metadata says ``static``."""
+    if "static" in f.metadata:
+        return not f.metadata["static"]
+    if isinstance(hint, type) and issubclass(hint, Validated):
+        return True
+    args = typing.get_args(hint) if typing.get_origin(hint) is tuple else (hint,)
+    return all(a is float or a is Ellipsis for a in args)
+
+
+def _register(jax: Any, cls: type) -> None:
+    """Registers dataclass `cls` with its children (`_is_child`) as leaves and the rest static.
+
+    Unflattening does not run ``__init__``: JAX rebuilds pytrees from tracers and also from
+    placeholders (``vmap``'s axis specs, ``None``), which no range check would accept. Build
+    parameter sets with the constructor or ``dataclasses.replace`` to have them checked."""
+    hints = typing.get_type_hints(cls)
+    fields = dataclasses.fields(cls)
+    children = tuple(f.name for f in fields if _is_child(f, hints[f.name]))
+    static = tuple(f.name for f in fields if f.name not in children)
+    keys = tuple(jax.tree_util.GetAttrKey(name) for name in children)
+
+    def flatten(obj: Any) -> tuple[list, tuple]:
+        return [getattr(obj, n) for n in children], tuple(getattr(obj, n) for n in static)
+
+    def flatten_with_keys(obj: Any) -> tuple[list, tuple]:
+        return [(k, getattr(obj, n)) for k, n in zip(keys, children, strict=True)], flatten(obj)[1]
+
+    def unflatten(aux: tuple, leaves: Any) -> Any:
+        obj = object.__new__(cls)
+        for names, values in ((children, leaves), (static, aux)):
+            for name, value in zip(names, values, strict=True):
+                object.__setattr__(obj, name, value)
+        return obj
+
+    jax.tree_util.register_pytree_with_keys(cls, flatten_with_keys, unflatten, flatten)
+
+
+class Validated:
+    """Base of the parameter classes: checks every field against its metadata after construction,
+    and makes the class a JAX pytree (see the module docstring and `register_pytrees`).
+
+    Fields holding JAX tracers (a parameter under ``jax.jit``, ``grad`` or ``vmap``, as gait
+    tuning and the closed-loop rollouts do) cannot be range-checked and are accepted as they
+    are, and the cross-field checks are skipped for an object holding any; they are checked when
+    a concrete parameter set is built from them."""
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        _PENDING.append(cls)  # registered once JAX is there: the class body is not a dataclass yet
 
     def __post_init__(self) -> None:
+        if _PENDING and "jax" in sys.modules:
+            register_pytrees()
         traced = False
         for f in dataclasses.fields(self):
-            if not f.metadata:
+            if "unit" not in f.metadata:  # a `param` field; groups check themselves
                 continue
             value = getattr(self, f.name)
             elements = value if isinstance(value, tuple) else (value,)
@@ -575,15 +650,20 @@ class PoseParams(Validated):
 
 @dataclass(frozen=True)
 class HexapodParams(Validated):
-    """Everything needed to generate the MJCF and run the simulation."""
+    """Everything needed to generate the MJCF and run the simulation.
 
-    body: BodyParams = field(default_factory=BodyParams)
-    leg: LegParams = field(default_factory=LegParams)
-    actuator: ActuatorParams = field(default_factory=ActuatorParams)
-    sensor: SensorParams = field(default_factory=SensorParams)
-    contact: ContactParams = field(default_factory=ContactParams)
-    terrain: TerrainParams = field(default_factory=TerrainParams)
-    sim: SimParams = field(default_factory=SimParams)
+    As a pytree only the standing `pose` is traced (its floats are leaves): the other groups are
+    static, since they make the MJX model and the simulator's timing, which a compiled program
+    is specialised to (another robot is another compile); the pose is what the controller reads
+    as parameters (the home pose, the height reference) and gait tuning varies."""
+
+    body: BodyParams = field(default_factory=BodyParams, metadata=STATIC)
+    leg: LegParams = field(default_factory=LegParams, metadata=STATIC)
+    actuator: ActuatorParams = field(default_factory=ActuatorParams, metadata=STATIC)
+    sensor: SensorParams = field(default_factory=SensorParams, metadata=STATIC)
+    contact: ContactParams = field(default_factory=ContactParams, metadata=STATIC)
+    terrain: TerrainParams = field(default_factory=TerrainParams, metadata=STATIC)
+    sim: SimParams = field(default_factory=SimParams, metadata=STATIC)
     pose: PoseParams = field(default_factory=PoseParams)
 
     @property
@@ -654,67 +734,6 @@ class HexapodParams(Validated):
         return dataclasses.replace(self, **updates)
 
 
-def _is_number(value: Any) -> bool:
-    """A float-valued leaf: a Python or NumPy float, or a JAX array/tracer (not a bool or int)."""
-    if isinstance(value, bool):
-        return False
-    return isinstance(value, (float, np.floating)) or hasattr(value, "aval")
-
-
-def float_leaves(
-    obj: Any, static: Callable[[tuple[str, ...]], bool] = lambda path: False
-) -> tuple[dict[tuple[str, ...], Any], tuple]:
-    """Splits a nested parameter dataclass into its float values and its static rest.
-
-    Returns ``(leaves, static)``: `leaves` maps each float field's path (a tuple-of-floats field
-    is one leaf) to its value; `static` is a hashable description of everything else (the
-    paths of the leaves and every int, str and bool field), so two objects with equal `static`
-    differ only in their floats. A field whose path `static` accepts goes to `static` whole. With
-    `with_float_leaves` a jitted function can take the floats as traced arguments and compile
-    once for every parameter set of the same structure.
-    """
-    leaves: dict[tuple[str, ...], Any] = {}
-    rest: list[Any] = []
-
-    def walk(o: Any, path: tuple[str, ...]) -> None:
-        for f in dataclasses.fields(o):
-            value, where = getattr(o, f.name), (*path, f.name)
-            if static(where):
-                rest.append((where, value))
-            elif dataclasses.is_dataclass(value):
-                walk(value, where)
-            elif _is_number(value) or (
-                isinstance(value, tuple) and value and all(_is_number(v) for v in value)
-            ):
-                leaves[where] = value
-                rest.append((where, "float", len(value) if isinstance(value, tuple) else None))
-            else:
-                rest.append((where, value))
-
-    walk(obj, ())
-    return leaves, tuple(rest)
-
-
-def with_float_leaves(obj: Any, leaves: dict[tuple[str, ...], Any]) -> Any:
-    """`obj` with the float fields at the paths of `leaves` replaced (tuple fields from the
-    elements of an array or sequence); the inverse of `float_leaves`."""
-
-    def build(o: Any, path: tuple[str, ...]) -> Any:
-        changes = {}
-        for f in dataclasses.fields(o):
-            value, where = getattr(o, f.name), (*path, f.name)
-            if where in leaves:
-                new = leaves[where]
-                changes[f.name] = (
-                    tuple(new[i] for i in range(len(value))) if isinstance(value, tuple) else new
-                )
-            elif dataclasses.is_dataclass(value) and any(k[: len(where)] == where for k in leaves):
-                changes[f.name] = build(value, where)
-        return dataclasses.replace(o, **changes) if changes else o
-
-    return build(obj, ())
-
-
 def to_dict(obj: Any) -> dict[str, Any]:
     """A nested parameter dataclass as plain JSON-ready data (tuples become lists).
 
@@ -741,8 +760,6 @@ def from_dict(cls: type, data: dict[str, Any], where: str | None = None) -> Any:
     Every value passes the class's range checks. Raises ``ValueError`` naming the field for an
     unknown key or a value of the wrong kind (a list where a number belongs, ...).
     """
-    import typing
-
     where = where or cls.__name__
     if not isinstance(data, dict):
         raise ValueError(f"{where}: expected a mapping of field names, got {type(data).__name__}")

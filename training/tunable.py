@@ -31,6 +31,9 @@ from flax import struct
 
 from hexapod_mjx.controllers.config import NominalCommand
 from hexapod_mjx.controllers.walking import WalkingController
+from hexapod_mjx.params import register_pytrees
+
+register_pytrees()  # the controllers built here go into traced functions as pytrees
 
 
 @struct.dataclass
@@ -182,40 +185,34 @@ class TuningSpace:
 
     # --- what a parameter set means -------------------------------------------------------------
     def controller(self, values: GaitValues) -> WalkingController:
-        """The base controller with this parameter set (fields may be tracers)."""
+        """The base controller with this parameter set: one path for concrete and traced values.
+
+        Concrete numbers become Python floats (range-checked, and the same leaf types as a
+        controller file's, so ``jax.jit(f)(ctrl)`` compiles one program for both); tracers (the
+        objective builds the controller from a traced u) are kept and pass the checks."""
         c = self.base
-        shift = (
-            jnp.concatenate([jnp.zeros(1), jnp.asarray(values.phase_shift)])
-            if _is_jax(values)
-            else (np.concatenate([[0.0], np.asarray(values.phase_shift, float)]))
-        )
-        scale = values.joint_gain_scale
-        as_tuple = (
-            (lambda a: tuple(a[i] for i in range(len(a))))
-            if _is_jax(values)
-            else (lambda a: tuple(float(v) for v in a))
-        )
-        scalar = (lambda v: v) if _is_jax(values) else float
+        shift = (0.0, *_scalars(values.phase_shift))
+        scale = _scalars(values.joint_gain_scale)
         gait = dataclasses.replace(
             c.gait,
-            duty_factor=scalar(values.duty_factor),
-            cycle_time=scalar(values.cycle_time),
-            step_height=scalar(values.step_height),
-            load_ramp=scalar(values.load_ramp),
-            phase_shift=as_tuple(shift),
+            duty_factor=_scalars(values.duty_factor),
+            cycle_time=_scalars(values.cycle_time),
+            step_height=_scalars(values.step_height),
+            load_ramp=_scalars(values.load_ramp),
+            phase_shift=shift,
         )
-        joint = dataclasses.replace(c.joint, gain=as_tuple([scale[j] * c.joint.gain[j] for j in range(3)]))
+        joint = dataclasses.replace(
+            c.joint, gain=tuple(s * g for s, g in zip(scale, c.joint.gain, strict=True))
+        )
         body = dataclasses.replace(
             c.body,
-            k_height=scalar(values.k_height),
-            b_height=scalar(values.b_height),
-            k_roll_pitch=scalar(values.k_roll_pitch),
-            b_roll_pitch=scalar(values.b_roll_pitch),
+            k_height=_scalars(values.k_height),
+            b_height=_scalars(values.b_height),
+            k_roll_pitch=_scalars(values.k_roll_pitch),
+            b_roll_pitch=_scalars(values.b_roll_pitch),
         )
-        robot = c.robot.replace(
-            pose=dict(standing_height=scalar(values.standing_height), foot_reach=scalar(values.foot_reach))
-        )
-        return dataclasses.replace(c, robot=robot, gait=gait, joint=joint, body=body)
+        pose = dict(standing_height=_scalars(values.standing_height), foot_reach=_scalars(values.foot_reach))
+        return dataclasses.replace(c, robot=c.robot.replace(pose=pose), gait=gait, joint=joint, body=body)
 
     @staticmethod
     def speed(values: GaitValues) -> Any:
@@ -233,8 +230,13 @@ class TuningSpace:
         return out
 
 
-def _is_jax(values: GaitValues) -> bool:
-    return any(isinstance(x, jax.Array) for x in jax.tree_util.tree_leaves(values))
+def _scalars(x: Any) -> Any:
+    """A scalar as a parameter field, a vector (n,) as a tuple of n: tracers as they are,
+    concrete values (NumPy or JAX) as Python floats."""
+    if not isinstance(x, jax.core.Tracer):
+        x = np.asarray(x, float)
+        return tuple(float(v) for v in x) if x.ndim else float(x)
+    return tuple(x[i] for i in range(x.shape[0])) if x.ndim else x
 
 
 def concrete(values: GaitValues) -> GaitValues:

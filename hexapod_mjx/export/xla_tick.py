@@ -4,7 +4,11 @@ The NumPy tick pays Python overhead on some 300 small array operations. Here the
 `controllers.walking.walking_step` with ``xp = jax.numpy`` and, with a policy, its observation
 (`controllers.residual.sensed_observation`) and the operation chain `policy.apply_ops`, is traced
 for one robot in float64 with every parameter closed over (static), lowered and compiled once at
-startup (``jax.jit(...).lower(...).compile()``) and then called once per walking tick::
+startup (``jax.jit(...).lower(...).compile()``) and then called once per walking tick. The
+controller is a pytree (`params.Validated`) and could be a traced argument instead, as the
+training rollouts pass it; here it is closed over on purpose: a bundle runs one parameter set
+for its whole life, so XLA folds the parameters into the program, and the same closed jaxpr is
+what `export.c_codegen` translates into the native tick with its numbers as C literals::
 
     (carry (N,), inputs (79,))  ->  (carry (N,), outputs (117,))      all float64
 
