@@ -15,9 +15,8 @@ from typing import Any
 import numpy as np
 
 from hexapod_mjx import frames, kinematics
+from hexapod_mjx.constants import GRAVITY
 from hexapod_mjx.params import HexapodParams, Validated, param
-
-GRAVITY = 9.81
 
 
 @dataclass(frozen=True)

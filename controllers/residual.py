@@ -15,7 +15,7 @@ runtime (`hexapod_mjx.runtime`), written against an array namespace ``xp`` with 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -93,6 +93,30 @@ def sensed_observation(
             last_action,
         ]
     )
+
+
+class ResidualScales(NamedTuple):
+    """How a residual-task action in [-1, 1] maps to the controller: the one type of the residual
+    action scales, with the one default of each. The env's task (`envs.task.TaskParams`
+    ``foot_offset_scale``, ``current_scale``), the training run (`ResidualConfig.current_scale`),
+    the exported policy and the runtime's bundle (`runtime.bundle.PolicyScales`, this type) take
+    theirs from it.
+
+    Attributes:
+      foot_offset: m of foot-target offset per unit action (0.04: 40 % of the tuned gait's
+        0.10 m stroke).
+      current: A of residual motor current per unit action (0.5: 10 % of the 5 A amplifier
+        limit, the value the shipped policy was trained and exported with).
+      gain: the share of the trained residual applied, in (0, 1] (`policy_action`): 1 as
+        trained; less to trade the policy's robustness gain for the base's economy.
+    """
+
+    foot_offset: float = 0.04
+    current: float = 0.5
+    gain: float = 1.0
+
+
+DEFAULT_SCALES = ResidualScales()
 
 
 def residual_from_action(action: Any, foot_offset_scale: Any, current_scale: Any) -> Residual:

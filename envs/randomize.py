@@ -14,6 +14,8 @@ from dataclasses import dataclass
 import jax
 import jax.numpy as jnp
 
+from hexapod_mjx import constants as C
+from hexapod_mjx.model import START_DROP, START_JOINT_SPREAD, start_pose
 from hexapod_mjx.params import Validated, param
 from hexapod_mjx.sim import HexapodSim, PhysicsVariation
 
@@ -84,18 +86,19 @@ def sample_variation(rng: jax.Array, sim: HexapodSim, ranges: RandomizationParam
     )
 
 
-def random_pose(rng: jax.Array, sim: HexapodSim, joint_noise: float = 0.02) -> jax.Array:
-    """An initial qpos (nq,) of one robot: random heading, link and motor angles of the home pose
-    +-joint_noise rad (the same draw for both: springs relaxed), dropped from up to 5 mm."""
+def random_pose(rng: jax.Array, sim: HexapodSim, joint_noise: float = START_JOINT_SPREAD) -> jax.Array:
+    """An initial qpos (nq,) of one robot (`model.start_pose`): random heading, link and motor
+    angles of the home pose +-joint_noise rad (the same draw for both: springs relaxed), dropped
+    from up to `model.START_DROP` (5 mm)."""
     k_yaw, k_joint, k_drop = jax.random.split(rng, 3)
     dtype = sim.dtype
-    qpos = jnp.asarray(sim.home_qpos, dtype)
-    if not sim.params.sim.fixed_base:  # a welded body has no free joint to turn or drop
-        yaw = jax.random.uniform(k_yaw, (), dtype, minval=-jnp.pi, maxval=jnp.pi)
-        quat = jnp.stack([jnp.cos(yaw / 2), 0 * yaw, 0 * yaw, jnp.sin(yaw / 2)])
-        qpos = qpos.at[3:7].set(quat).at[2].add(jax.random.uniform(k_drop, (), dtype, maxval=0.005))
-    noise = jax.random.uniform(k_joint, (18,), dtype, minval=-joint_noise, maxval=joint_noise)
-    return qpos.at[sim.link_qpos].add(noise).at[sim.rotor_qpos].add(noise)
+    yaw = jax.random.uniform(k_yaw, (), dtype, minval=-jnp.pi, maxval=jnp.pi)
+    drop = jax.random.uniform(k_drop, (), dtype, maxval=START_DROP)
+    noise = jax.random.uniform(k_joint, (C.NUM_JOINTS,), dtype, minval=-joint_noise, maxval=joint_noise)
+    home = jnp.asarray(sim.home_qpos, dtype)
+    return start_pose(
+        home, sim.link_qpos, sim.rotor_qpos, yaw, drop, noise, jnp, free_base=not sim.params.sim.fixed_base
+    )
 
 
 def variation_features(variation: PhysicsVariation, sim: HexapodSim) -> jax.Array:

@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 
 from hexapod_mjx.controllers import residual
+from hexapod_mjx.model import START_JOINT_SPREAD
 from hexapod_mjx.params import Validated, param
 
 TASKS = ("residual", "plain")
@@ -97,14 +98,19 @@ class TaskParams(Validated):
     )
     push_seconds: float = param(0.1, unit="s", lo=0.0, lo_open=True, source="chosen", why="push duration")
     foot_offset_scale: float = param(
-        0.04,
+        residual.DEFAULT_SCALES.foot_offset,
         unit="m",
         lo=0.0,
         source="chosen",
-        why="residual foot-target offset at |action| = 1 (40 % of the tuned gait's 0.10 m stroke)",
+        why="residual foot-target offset at |action| = 1 (`residual.ResidualScales`: 40 % of the "
+        "tuned gait's 0.10 m stroke)",
     )
     current_scale: float = param(
-        1.0, unit="A", lo=0.0, source="chosen", why="residual current at |action| = 1 (20 % of the 5 A limit)"
+        residual.DEFAULT_SCALES.current,
+        unit="A",
+        lo=0.0,
+        source="chosen",
+        why="residual current at |action| = 1 (`residual.ResidualScales`: 10 % of the 5 A limit)",
     )
     joint_scale: float = param(
         0.5, unit="rad", lo=0.0, lo_open=True, source="chosen", why="plain task: joint reference offset at 1"
@@ -113,7 +119,12 @@ class TaskParams(Validated):
         True, unit="", choices=(False, True), source="chosen", why="domain randomization at every reset"
     )
     joint_noise: float = param(
-        0.02, unit="rad", lo=0.0, hi=0.3, source="chosen", why="initial joint and motor angle spread"
+        START_JOINT_SPREAD,
+        unit="rad",
+        lo=0.0,
+        hi=0.3,
+        source="chosen",
+        why="initial joint and motor angle spread (`model.start_pose`)",
     )
     fall_height_fraction: float = param(
         0.6, unit="-", lo=0.0, hi=1.0, source="chosen", why="fallen below this fraction of standing height"
@@ -139,6 +150,10 @@ class TaskParams(Validated):
     def action_size(self) -> int:
         """36 for the residual task (18 foot-offset + 18 current channels), 18 for the plain one."""
         return 36 if self.task == "residual" else 18
+
+    def residual_scales(self, gain: float = 1.0) -> residual.ResidualScales:
+        """The residual action scales of this task (`residual.ResidualScales`), at `gain`."""
+        return residual.ResidualScales(self.foot_offset_scale, self.current_scale, gain)
 
 
 def rotate_to_body(vector_world: jax.Array, yaw: jax.Array, xp: Any = jnp) -> jax.Array:

@@ -6,9 +6,10 @@ standard deviation (`summarize`). The evaluation battery (`hexapod_mjx.eval.batt
 the series of `hexapod_mjx.eval.walk.WalkSeries`; tests/test_eval_metrics.py checks each one
 against hand-computed cases.
 
-Conventions: speeds in m/s, angles in rad, powers in W, g = 9.81 m/s^2. The thesis reference
-values these metrics are compared with (roll/pitch within 0.05 rad while walking, swing joint
-tracking error 0.033 rad without and 0.010 rad with feedforward, ch. 7-8) are in
+Conventions: speeds in m/s, angles in rad, powers in W, g = `constants.GRAVITY` (9.81 m/s^2).
+The thesis reference values these metrics are compared with (roll/pitch within 0.05 rad while
+walking, swing joint tracking error 0.033 rad without and 0.010 rad with feedforward, ch. 7-8)
+are `constants.THESIS_TILT_BAND` and `constants.THESIS_SWING_TRACKING`, reported by
 `hexapod_mjx.eval.report`.
 """
 
@@ -17,10 +18,8 @@ from __future__ import annotations
 import numpy as np
 
 from hexapod_mjx import actuator
+from hexapod_mjx.constants import GRAVITY
 from hexapod_mjx.envs.task import rotate_to_body
-from hexapod_mjx.params import ActuatorParams
-
-GRAVITY = 9.81  # m/s^2
 
 
 # --- aggregation ---------------------------------------------------------------------------------
@@ -104,20 +103,11 @@ def mechanical_power(torque: np.ndarray, velocity: np.ndarray) -> np.ndarray:
     return np.sum(np.abs(torque * velocity), axis=-1)
 
 
-def electrical_power(current: np.ndarray, motor_velocity: np.ndarray, act: ActuatorParams) -> np.ndarray:
-    """Electrical power drawn by the motors (W), (..., joints) -> (...): `actuator.power_drawn`
-    (copper loss plus back-EMF power, braking motors counted as 0)."""
-    return actuator.power_drawn(np.asarray(current), np.asarray(motor_velocity), act, np)
-
-
-def cost_of_transport(
-    mean_power: np.ndarray, mass: float, speed: np.ndarray, g: float = GRAVITY
-) -> np.ndarray:
-    """Dimensionless cost of transport P / (m g v) (energy per weight per distance); NaN where the
-    robot barely moves (speed < 1 mm/s), where it is not defined."""
-    speed = np.asarray(speed, dtype=float)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(speed >= 1e-3, np.asarray(mean_power) / (mass * g * speed), np.nan)
+# The electrical power drawn by the motors (W), (..., joints) -> (...), and the cost of transport:
+# the one definition of each is in `hexapod_mjx.actuator` (`power_drawn`, `cost_of_transport`);
+# these names keep the metrics' vocabulary in one namespace.
+electrical_power = actuator.power_drawn
+cost_of_transport = actuator.cost_of_transport
 
 
 # --- feet ----------------------------------------------------------------------------------------

@@ -10,11 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from hexapod_mjx.constants import THESIS_SWING_TRACKING, THESIS_TILT_BAND
 from hexapod_mjx.controllers import walking
 from hexapod_mjx.eval.walk import WalkSeries
 from hexapod_mjx.sim import roll_pitch_from_quat
-
-THESIS_TILT_BAND = 0.05  # rad, roll and pitch while walking (thesis ch. 8)
 
 
 def plot_walk(
@@ -58,13 +57,14 @@ def plot_walk(
     for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend(loc="upper right", fontsize=8)
-    fig.suptitle(f"walk: robot {robot} of {batch} (band: batch min-max; dotted: thesis +-0.05 rad)")
+    fig.suptitle(
+        f"walk: robot {robot} of {batch} (band: batch min-max; dotted: thesis +-{THESIS_TILT_BAND:g} rad)"
+    )
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
 
 
 # --- evaluation report figures (`hexapod_mjx.eval.report`) ------------------------------------------
-THESIS_TRACKING = {"feedback only": 0.033, "with feedforward": 0.010}  # rad, thesis Fig. 7.5
 
 
 def _pyplot():
@@ -104,7 +104,7 @@ def plot_joint_tracking(
     ax.fill_between(t, -0.06, 0.06, where=swing, color="0.9", lw=0, label="swing")
     for j in range(3):
         ax.plot(t, error[:, j], lw=1, label=f"joint {j + 1}")
-    for (name, value), style in zip(THESIS_TRACKING.items(), (":", "--"), strict=True):
+    for (name, value), style in zip(THESIS_SWING_TRACKING.items(), (":", "--"), strict=True):
         ax.axhline(value, color="r", lw=0.7, ls=style, label=f"thesis mean |e|, {name}: {value} rad")
         ax.axhline(-value, color="r", lw=0.7, ls=style)
     ax.set_ylim(-0.06, 0.06)
@@ -164,7 +164,7 @@ def plot_scenarios(summaries: dict[str, dict[str, dict]], path: str, dpi: int = 
         tilt = [max(_mean(per, n, "roll_max_abs_rad"), _mean(per, n, "pitch_max_abs_rad")) for n in names]
         a.bar(x + offset, survival, width, label=controller)
         b.bar(x + offset, tilt, width, label=controller)
-    b.axhline(THESIS_TILT_BAND, color="r", lw=0.7, ls=":", label="thesis 0.05 rad")
+    b.axhline(THESIS_TILT_BAND, color="r", lw=0.7, ls=":", label=f"thesis {THESIS_TILT_BAND:g} rad")
     a.set_ylabel("survival")
     b.set_ylabel("max |roll|, |pitch| (rad)")
     b.set_xticks(x, names, rotation=60, ha="right", fontsize=7)

@@ -28,6 +28,7 @@ import pathlib
 from collections.abc import Callable
 from typing import Any
 
+from hexapod_mjx.constants import THESIS_SWING_TRACKING, THESIS_TILT_BAND
 from hexapod_mjx.eval import battery, plots
 from hexapod_mjx.eval.evaluate import Evaluation
 
@@ -89,25 +90,25 @@ def reference_rows(s: Summary) -> list[tuple[str, str, str, str]]:
     return [
         (
             "largest roll while walking (rad)",
-            "within 0.05",
+            f"within {THESIS_TILT_BAND:g}",
             "thesis ch. 8, Figs. 7.7-7.8",
             f"{fmt(_get(s, 'nominal', 'roll_max_abs_rad'))} (nominal walk)",
         ),
         (
             "largest pitch while walking (rad)",
-            "within 0.05",
+            f"within {THESIS_TILT_BAND:g}",
             "thesis ch. 8, Figs. 7.7-7.8",
             f"{fmt(_get(s, 'nominal', 'pitch_max_abs_rad'))} (nominal walk)",
         ),
         (
             "joint tracking error, feedback only (rad)",
-            "0.033 mean |e|",
+            f"{THESIS_SWING_TRACKING['feedback only']:.3f} mean |e|",
             "thesis Fig. 7.5 (0.5 Hz swing trajectory)",
             f"{fmt(no_ff)} (swing legs, no_feedforward)" if no_ff else "not run",
         ),
         (
             "joint tracking error, with feedforward (rad)",
-            "0.010 mean |e|",
+            f"{THESIS_SWING_TRACKING['with feedforward']:.3f} mean |e|",
             "thesis Fig. 7.5 (0.5 Hz swing trajectory)",
             f"{fmt(_get(s, 'nominal', 'swing_tracking_error_rad'))} (swing legs, nominal walk)",
         ),

@@ -2,8 +2,8 @@
 
 `c_mujoco_walk` steps the model in C MuJoCo (float64, ``mujoco.mj_step``) with the controller
 written once for both (`controllers.walking.walking_step` with ``xp = numpy``) and the same
-actuator and sensor models as `hexapod_mjx.sim`: the delay line (`sensors.delayed_command`,
-7.1.1), the current and back-EMF limits (`actuator.motor_torque`), quantized joint and motor
+actuator and sensor models as `hexapod_mjx.sim`: the delay line and the current and back-EMF
+limits (`actuation.actuation_substep`, 7.1.1 and eq. 7.7), quantized joint and motor
 encoders (`sensors.encoder_counts`) and the torso's roll and pitch. The sensors are noise-free
 so that the walk can be compared one to one with the battery's noise-free MJX twin started from
 the same poses (`battery.twin_poses`); what differs is the engine and its float32 vs float64.
@@ -15,7 +15,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from hexapod_mjx import actuator, sensors
+from hexapod_mjx import actuation, sensors
 from hexapod_mjx import constants as C
 from hexapod_mjx.controllers import gait, walking
 from hexapod_mjx.eval.walk import ResidualPolicy, Segment, WalkSeries, command_schedule, policy_step
@@ -47,7 +47,7 @@ def c_mujoco_walk(
     commands = command_schedule(ctrl, segments, ticks)
     act, sp = robot.actuator, robot.sensor
     motor_counts = sp.motor_encoder_counts * act.gear_ratio
-    delay_steps = act.delay / robot.sim.sim_dt
+    delay = actuation.delay_steps(act, robot.sim.sim_dt)
     home = (sim.home_qpos[sim.link_qpos], sim.home_qpos[sim.rotor_qpos])
     walks = []
     for pose in np.asarray(poses, float):
@@ -76,9 +76,9 @@ def c_mujoco_walk(
             state, command_current, info = walking.walking_step(state, meas, command, ctrl, np, correction)
             saturated = np.zeros(C.NUM_JOINTS, bool)
             for _ in range(sim.n_substeps):
-                history = np.concatenate([history[1:], command_current[None]], axis=0)
-                delayed = sensors.delayed_command(history, delay_steps, np)
-                out = actuator.motor_torque(delayed, d.qvel[sim.rotor_dof], act, np)
+                history, out = actuation.actuation_substep(
+                    history, command_current, d.qvel[sim.rotor_dof], delay, act, np
+                )
                 d.ctrl[sim.actuator_ids] = out.torque
                 mujoco.mj_step(m, d)
                 current, saturated = out.current, saturated | out.saturated

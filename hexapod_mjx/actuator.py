@@ -15,6 +15,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from hexapod_mjx.constants import GRAVITY, STANDING_SPEED
 from hexapod_mjx.params import ActuatorParams
 
 
@@ -85,3 +86,30 @@ def power_drawn(current: Any, motor_velocity: Any, act: ActuatorParams, xp: Any 
     over joints of max(0, `electrical_power`). A braking motor returns power, which the
     amplifiers are taken not to recover, so it counts as 0 (the cost of transport's numerator)."""
     return xp.sum(xp.maximum(electrical_power(current, motor_velocity, act), 0.0), axis=-1)
+
+
+def cost_of_transport(
+    power: Any, mass: float, speed: Any, xp: Any = np, speed_floor: float | None = None
+) -> Any:
+    """The electrical cost of transport P / (m g v), dimensionless: the energy drawn per weight
+    per distance, E / (m g d) with E = P T and d = v T over the same time T. The one definition:
+    the evaluation's metrics and reports, the tuning objective and the residual comparison all
+    call it.
+
+    Args:
+      power: P, the mean power drawn from the supply over the window (W): the mean of
+        `power_drawn` (copper loss included, braking motors counted as 0).
+      mass: m, the robot's nominal total mass (kg, `HexapodParams.total_mass`).
+      speed: v, the mean speed of progress over the same window (m/s); broadcastable to `power`.
+      xp: array namespace.
+      speed_floor: None (the evaluation): NaN where v < `constants.STANDING_SPEED` (1 mm/s),
+        where a robot stands and the cost is not defined. A speed (the tuning objective): v is
+        taken as at least this, so a standing robot scores a large finite cost, not infinity or
+        NaN, and the value stays differentiable.
+
+    g is `constants.GRAVITY`.
+    """
+    if speed_floor is not None:
+        return power / (mass * GRAVITY * xp.maximum(speed, speed_floor))
+    moving = speed >= STANDING_SPEED
+    return xp.where(moving, power, xp.nan) / (mass * GRAVITY * xp.where(moving, speed, 1.0))

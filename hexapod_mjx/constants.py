@@ -8,6 +8,7 @@ simulation API are leg-major (leg 1 joints 1-3, leg 2 joints 1-3, ...).
 from __future__ import annotations
 
 import math
+from types import MappingProxyType
 
 NUM_LEGS = 6
 JOINTS_PER_LEG = 3
@@ -67,3 +68,15 @@ MOTOR_ACTUATORS = tuple(motor_actuator(leg, j) for leg in LEG_NAMES for j in (1,
 FOOT_GEOMS = tuple(foot_geom(leg) for leg in LEG_NAMES)
 FOOT_SITES = tuple(foot_site(leg) for leg in LEG_NAMES)
 ROOT_SITES = tuple(root_site(leg) for leg in LEG_NAMES)
+
+# --- physical constants and thesis reference figures ---------------------------------------------
+# m/s^2: g of the body controller's weight term m g (eq. 7.5), of the cost of transport's
+# denominator m g v (`actuator.cost_of_transport`) and of the Froude number; the MJCF's world
+# gravity (`model.build_mjcf`) is written from it too.
+GRAVITY = 9.81
+# m/s: below it a robot stands and its cost of transport is not defined (NaN)
+STANDING_SPEED = 1e-3
+
+THESIS_TILT_BAND = 0.05  # rad, roll and pitch while walking (thesis ch. 8, Figs. 7.7-7.8)
+# rad, mean |e| of the swing joints on the 0.5 Hz swing trajectory (thesis Fig. 7.5)
+THESIS_SWING_TRACKING = MappingProxyType({"feedback only": 0.033, "with feedforward": 0.010})

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import mujoco
 import numpy as np
@@ -201,6 +201,7 @@ def hexapod_mjcf(params: HexapodParams | None = None) -> str:
         cone="pyramidal",
         integrator="Euler",
         jacobian="dense",
+        gravity=f"0 0 {-C.GRAVITY:g}",  # MuJoCo's default, written out: the controller's g
     )
     _sub(opt, "flag", eulerdamp="disable")
     asset = _sub(root, "asset")
@@ -329,6 +330,51 @@ def home_qpos(params: HexapodParams) -> np.ndarray:
     per_leg = np.concatenate([q_dyn, q_kin])
     base = [] if params.sim.fixed_base else [0.0, 0.0, params.pose.standing_height, 1, 0, 0, 0]
     return np.concatenate([base, np.tile(per_leg, C.NUM_LEGS)])
+
+
+# The random start of a walk (`start_pose`): the ranges its draws are uniform over.
+START_JOINT_SPREAD = 0.02  # rad: link and motor angles of the home pose +- this (springs relaxed)
+START_DROP = 0.005  # m: the body is dropped from up to this above its standing height
+
+
+def start_pose(
+    home: Any,
+    link_qpos: np.ndarray,
+    rotor_qpos: np.ndarray,
+    yaw: Any,
+    drop: Any,
+    joint_offset: Any,
+    xp: Any = np,
+    free_base: bool = True,
+) -> Any:
+    """A start qpos (nq,) from the home pose (`home_qpos`) and three draws, the one definition
+    the environments, the tuning, the evaluation (`envs.randomize.random_pose`, JAX) and the
+    runtime's C MuJoCo backend (NumPy) start from: heading `yaw` (rad, about z), the body raised
+    by `drop` (m) and `joint_offset` (18,) added to both the link and the motor angles of each
+    joint (the springs stay relaxed). The draws are the caller's (uniform in [-pi, pi],
+    [0, `START_DROP`] and +-`START_JOINT_SPREAD` by default), each from its own generator.
+
+    Args:
+      home: (nq,) the home qpos. link_qpos, rotor_qpos: (18,) their addresses (`ModelIndices`).
+      yaw, drop: scalars, ignored without a free base (a welded body: `SimParams.fixed_base`).
+      joint_offset: (18,) rad.
+      xp: array namespace (elementwise selections only, so every entry is exact: home + draw).
+      free_base: the model has the free joint first (qpos[0:7]).
+    """
+    n = home.shape[0]
+    joint = np.zeros(n, int)
+    joint[link_qpos] = np.arange(link_qpos.size)
+    joint[rotor_qpos] = np.arange(rotor_qpos.size)
+    is_joint = np.zeros(n, bool)
+    is_joint[link_qpos] = is_joint[rotor_qpos] = True
+    qpos = xp.where(is_joint, home + joint_offset[joint], home)
+    if free_base:
+        yaw = xp.asarray(yaw, dtype=qpos.dtype)
+        quat = xp.stack([xp.cos(yaw / 2), 0 * yaw, 0 * yaw, xp.sin(yaw / 2)])
+        slot = np.arange(n)
+        qpos = xp.where((slot >= 3) & (slot < 7), quat[np.clip(slot - 3, 0, 3)], qpos)
+        qpos = xp.where(slot == 2, qpos + drop, qpos)
+    return qpos
 
 
 class ModelIndices(NamedTuple):

@@ -3,8 +3,9 @@
 `step(state, motor_current)` holds an (batch, 18) current command for one control period,
 runs `n_substeps = ctrl_dt / sim_dt` physics steps in a `lax.scan`, each one passing the command
 through the actuation delay line (thesis 7.1.1: about 9 ms) and the motor model
-(`hexapod_mjx.actuator`), and returns the new state with named sensor readings: quantized joint
-and motor encoders, IMU gyro, accelerometer and roll/pitch with configurable noise.
+(`hexapod_mjx.actuation.actuation_substep`, shared with the C MuJoCo engines), and returns the
+new state with named sensor readings: quantized joint and motor encoders, IMU gyro,
+accelerometer and roll/pitch with configurable noise.
 
 An environment whose physics turns non-finite keeps its last finite state and is flagged in
 `SimState.diverged`; NaN never reaches the readings.
@@ -21,7 +22,7 @@ import mujoco
 import numpy as np
 from flax import struct
 
-from hexapod_mjx import actuator, sensors
+from hexapod_mjx import actuation, sensors
 from hexapod_mjx import constants as C
 from hexapod_mjx.mjx_import import mjx
 from hexapod_mjx.model import build_model, model_indices
@@ -227,16 +228,6 @@ class HexapodSim:
         return self._reset_jit(rng, int(batch), variation, qpos)
 
     # --- step --------------------------------------------------------------------------------
-    def _physics_substep(self, model, act, delay_steps, carry, _):
-        data, history = carry
-        # Delay line: the current commanded `delay` seconds ago, linearly interpolated (7.1.1).
-        delayed = sensors.delayed_command(history, delay_steps, jnp)
-        out = actuator.motor_torque(delayed, data.qvel[self.rotor_dof], act, xp=jnp)
-        ctrl = data.ctrl.at[self.actuator_ids].set(out.torque)
-        # Cast back: under jax_enable_x64 MJX promotes some float32 arrays to float64.
-        data = cast_floats(mjx.step(model, data.replace(ctrl=ctrl)), self.dtype)
-        return (data, history), (out.current, out.saturated)
-
     def step_one(self, state: SimState, motor_current: jax.Array) -> SimState:
         """One control period of one robot (unbatched; jit/vmap-safe): `motor_current` (18,) in A."""
         data, history, variation = state.data, state.command_history, state.variation
@@ -247,12 +238,18 @@ class HexapodSim:
         act = dataclasses.replace(
             nominal, no_load_speed_rpm=nominal.no_load_speed_rpm / variation.torque_constant_scale
         )
-        delay_steps = variation.delay / self.params.sim.sim_dt
+        delay = actuation.delay_steps(act, self.params.sim.sim_dt, variation.delay)
 
         def substep(carry, _):
             data, history = carry
-            history = jnp.concatenate([history[1:], command[None]], axis=0)
-            return self._physics_substep(model, act, delay_steps, (data, history), None)
+            # The delay line and the motor model (`actuation.actuation_substep`, thesis 7.1.1, eq. 7.7)
+            history, out = actuation.actuation_substep(
+                history, command, data.qvel[self.rotor_dof], delay, act, jnp
+            )
+            ctrl = data.ctrl.at[self.actuator_ids].set(out.torque)
+            # Cast back: under jax_enable_x64 MJX promotes some float32 arrays to float64.
+            data = cast_floats(mjx.step(model, data.replace(ctrl=ctrl)), self.dtype)
+            return (data, history), (out.current, out.saturated)
 
         (new_data, history), (current, saturated) = jax.lax.scan(
             substep, (data, history), None, length=self.n_substeps

@@ -7,10 +7,10 @@ After ``settle_seconds`` the rollout accumulates, per robot:
 
 * ``speed``: mean forward velocity in the robot's own (yawing) frame, m/s
 * ``tracking``: distance of the mean body velocity (forward, lateral) from the command, m/s
-* ``cost_of_transport``: electrical energy E / (m g d), with E the positive electrical power
-  I (R I + k_e n phi') of the 18 motors (copper loss included, no regeneration), d the forward
-  distance (at least ``min_speed`` times the time, so a robot that stands scores badly, not
-  infinitely)
+* ``cost_of_transport``: `actuator.cost_of_transport` of the mean electrical power drawn
+  (`actuator.power_drawn`: I (R I + k_e n phi') of the 18 motors, copper loss included, no
+  regeneration) and the forward speed above (taken as at least ``min_speed``, so a robot that
+  stands scores badly, not infinitely)
 * ``roll_rms``, ``pitch_rms``, ``tilt_max``: body attitude (true, from the simulator)
 * ``fallen``: the termination criterion of the environments (`envs.task.fallen`), or diverged
   physics. A fallen robot stops accumulating distance: falls cost speed too.
@@ -40,7 +40,6 @@ from hexapod_mjx.params import Validated, param
 from hexapod_mjx.sim import HexapodSim, SimState, cast_floats, roll_pitch_from_quat, yaw_from_quat
 from hexapod_mjx.training.tunable import TuningSpace
 
-GRAVITY = 9.81
 COMPONENTS = ("speed", "tracking", "cost_of_transport", "roll_rms", "pitch_rms", "tilt_max", "fallen")
 
 
@@ -173,13 +172,13 @@ def rollout_totals(
         yaw = yaw_from_quat(qpos[3:7])
         c, s = jnp.cos(yaw), jnp.sin(yaw)
         forward, lateral = c * qvel[0] + s * qvel[1], -s * qvel[0] + c * qvel[1]
-        power = actuator.electrical_power(state.readings.motor_current, qvel[sim.rotor_dof], act)
+        power = actuator.power_drawn(state.readings.motor_current, qvel[sim.rotor_dof], act, jnp)
         fell = task_lib.fallen(qpos[2], rp, standing, task) | state.diverged
         w = ((t >= settle) & ~acc.fallen).astype(dtype)
         acc = Totals(
             distance=acc.distance + w * forward * dt,
             lateral=acc.lateral + w * lateral * dt,
-            energy=acc.energy + w * jnp.sum(jnp.maximum(power, 0.0)) * dt,
+            energy=acc.energy + w * power * dt,
             tilt_sq=acc.tilt_sq + w * rp**2,
             tilt_max=jnp.maximum(acc.tilt_max, w * jnp.max(jnp.abs(rp))),
             fallen=acc.fallen | ((t >= settle) & fell),
@@ -206,11 +205,12 @@ def components(totals: Totals, v_cmd: jax.Array, mass: float, config: RolloutCon
     lateral = totals.lateral / duration
     eps = 1e-12
     rms = jnp.sqrt(totals.tilt_sq / jnp.maximum(totals.ticks, 1.0)[..., None] + eps)
-    distance = jnp.maximum(totals.distance, config.min_speed * duration)
     return {
         "speed": speed,
         "tracking": jnp.sqrt((speed - v_cmd) ** 2 + lateral**2 + eps),
-        "cost_of_transport": totals.energy / (mass * GRAVITY * distance),
+        "cost_of_transport": actuator.cost_of_transport(
+            totals.energy / duration, mass, speed, jnp, speed_floor=config.min_speed
+        ),
         "roll_rms": rms[..., 0],
         "pitch_rms": rms[..., 1],
         "tilt_max": totals.tilt_max,

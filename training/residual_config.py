@@ -14,6 +14,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+from hexapod_mjx.controllers import residual
 from hexapod_mjx.envs.task import RewardScales
 from hexapod_mjx.params import Validated, param
 
@@ -72,12 +73,13 @@ class TrainConfig(Validated):
         why="robots never pushed (the first of the batch): flat walking keeps its share of the reward",
     )
     current_scale: float = param(
-        0.5,
+        residual.DEFAULT_SCALES.current,
         unit="A",
         lo=0.0,
         hi=5.0,
         source="chosen",
-        why="residual motor current at |action| = 1 (`TaskParams.current_scale`; 10 % of the 5 A limit)",
+        why="residual motor current at |action| = 1 (`TaskParams.current_scale`; the one default, "
+        "`residual.ResidualScales`: 10 % of the 5 A limit)",
     )
     promote_fall_rate: float = param(
         0.5,

@@ -11,7 +11,8 @@ deterministic actions (as deployed, at a residual gain: `deployed`) and once wit
   robots that never fall within the window (survival).
 * ``flat``: no pushes, the same randomized robots and commands: velocity-tracking RMS (body-frame
   horizontal velocity against the command, |v_xy - v_cmd|), yaw-rate tracking RMS and the
-  electrical cost of transport sum(P) / (m g sum(v)) over the batch (P: `actuator.power_drawn`;
+  electrical cost of transport `actuator.cost_of_transport` of the batch's mean power drawn and
+  mean speed over the scored steps (P: `actuator.power_drawn`; v: the env's ``speed`` metric;
   m: the nominal total mass).
 
 Only robots still in their first episode count (a robot that fell is reset by the env and
@@ -40,13 +41,13 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
+from hexapod_mjx import actuator
 from hexapod_mjx.controllers import residual
 
 if TYPE_CHECKING:
     from hexapod_mjx.envs.rsl_rl_env import RslRlVecEnv
 
 HELDOUT_SEED = 1_000_003
-GRAVITY = 9.81
 
 
 def _offset(name: str) -> int:
@@ -103,11 +104,12 @@ def rollout(
             time_outs += int(extras["time_outs"].sum())
             alive &= ~(fell | extras["time_outs"])
     mass = env.env.ctrl.robot.total_mass
+    scored = max(steps - settle, 1)
     return {
         "survival": float(alive.float().mean()),
         "velocity_tracking_rms": float(np.sqrt(sq_v / count)) if count else float("nan"),
         "yaw_rate_tracking_rms": float(np.sqrt(sq_w / count)) if count else float("nan"),
-        "cost_of_transport": power / (mass * GRAVITY * speed) if speed > 0 else float("nan"),
+        "cost_of_transport": float(actuator.cost_of_transport(power / scored, mass, speed / scored)),
         "robots": float(n),
         "seconds": seconds,
         "scored_robot_steps": count,

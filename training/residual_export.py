@@ -73,7 +73,7 @@ def metadata(
         **bundle.policy_interface(
             input_name,
             output_name,
-            bundle.PolicyScales(task.foot_offset_scale, task.current_scale, residual_gain),
+            task.residual_scales(residual_gain),
         ),
         "observation_units": dict(residual.OBSERVATION_UNITS),
         "observation_normalization": "baked into the ONNX graph (rsl-rl EmpiricalNormalization)",

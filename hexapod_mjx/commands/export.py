@@ -70,10 +70,9 @@ def run(args: argparse.Namespace) -> int:
     if trained is not None:
         scales = bundle.policy_scales_of(trained)
     elif args.policy:
-        from hexapod_mjx.envs.task import TaskParams  # the scales the residual task trains with
+        from hexapod_mjx.controllers import residual  # the scales the residual task trains with
 
-        task = TaskParams()
-        scales = bundle.PolicyScales(task.foot_offset_scale, task.current_scale)
+        scales = residual.DEFAULT_SCALES
     if args.residual_gain is not None:
         if scales is None:
             return refuse("export", "--residual-gain needs --policy")

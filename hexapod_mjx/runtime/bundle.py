@@ -60,14 +60,9 @@ TICK_C = "tick.c"
 PACKAGE = "hexapod-mjx"
 
 
-class PolicyScales(NamedTuple):
-    """How a residual action in [-1, 1] maps to the controller (`envs.task.TaskParams` values)."""
-
-    foot_offset: float  # m per unit action
-    current: float  # A per unit action
-    # the share of the trained residual applied, in (0, 1] (`residual.policy_action`): 1 as
-    # trained; less to trade the policy's robustness gain for the base's economy (docs/TRAINING.md)
-    gain: float = 1.0
+# How a residual action in [-1, 1] maps to the controller: the one type, `residual.ResidualScales`
+# (foot_offset m and current A per unit action, gain the share of the residual applied).
+PolicyScales = residual.ResidualScales
 
 
 def policy_scales_of(doc: dict[str, Any]) -> PolicyScales:

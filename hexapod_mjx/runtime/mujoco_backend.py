@@ -1,13 +1,15 @@
 """The `mujoco` backend: the C MuJoCo model in-process, with the simulator's sensor and actuator models.
 
 The sim-to-sim check: the same model as the MJX simulator (`hexapod_mjx.model.build_model`), the
-same actuation delay line and motor model (`hexapod_mjx.sensors.delayed_command`,
-`hexapod_mjx.actuator.motor_torque`: current limit and back-EMF) at physics-step resolution, and
+same actuation delay line and motor model at physics-step resolution (the simulator's own
+`hexapod_mjx.actuation.actuation_substep`: delay, current limit and back-EMF), and
 the same sensors (`hexapod_mjx.sensors`: encoders quantized to integer counts, gyro,
 accelerometer and roll/pitch with white noise of `SensorParams`), on C MuJoCo in float64.
 
 Lockstep: each `write` holds the command for one control period (``ctrl_dt / sim_dt`` physics
-steps); the next `read` sees the state after it. A disabled drive passes no current.
+steps); the next `read` sees the state after it. A disabled drive passes no current. After a
+`write`, ``applied_current`` is the current of its last substep and ``saturated`` marks the
+joints saturated in any of its substeps (as `hexapod_mjx.sim` reports them).
 """
 
 from __future__ import annotations
@@ -15,14 +17,11 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from hexapod_mjx import actuator, sensors
+from hexapod_mjx import actuation, sensors
 from hexapod_mjx import constants as C
-from hexapod_mjx.model import build_model, model_indices
+from hexapod_mjx.model import START_DROP, START_JOINT_SPREAD, build_model, model_indices, start_pose
 from hexapod_mjx.params import HexapodParams
 from hexapod_mjx.runtime.hardware import Hardware, HardwareError, SensorBuffer, motor_counts_per_rev
-
-INITIAL_JOINT_SPREAD = 0.02  # rad, as `hexapod_mjx.envs.randomize.random_pose` (eval.walk's start)
-INITIAL_DROP = 0.005  # m
 
 
 class MujocoHardware(Hardware):
@@ -31,8 +30,9 @@ class MujocoHardware(Hardware):
     Args:
       robot: the simulated robot.
       seed: seeds the sensor noise and the initial pose.
-      random_start: start as `eval.walk` does (random heading, joints +-0.02 rad around home,
-        springs relaxed, dropped from up to 5 mm); False: exactly the home pose.
+      random_start: start as `eval.walk` does (`model.start_pose`: random heading, joints
+        +-0.02 rad around home, springs relaxed, dropped from up to 5 mm; NumPy's draws, not
+        JAX's); False: exactly the home pose.
     """
 
     name = "mujoco"
@@ -43,7 +43,7 @@ class MujocoHardware(Hardware):
         self.data = mujoco.MjData(self.model)
         self.index = model_indices(self.model)
         self.n_substeps = robot.sim.n_substeps
-        self.delay_steps = robot.actuator.delay / robot.sim.sim_dt
+        self.delay_steps = actuation.delay_steps(robot.actuator, robot.sim.sim_dt)
         self.history = np.zeros(
             (sensors.delay_history_length(robot.actuator.max_delay, robot.sim.sim_dt), C.NUM_JOINTS)
         )
@@ -60,12 +60,17 @@ class MujocoHardware(Hardware):
         m, d = self.model, self.data
         mujoco.mj_resetDataKeyframe(m, d, m.key(C.HOME_KEY).id)
         if self.random_start:
-            yaw, drop = self.rng.uniform(-np.pi, np.pi), self.rng.uniform(0.0, INITIAL_DROP)
-            noise = self.rng.uniform(-INITIAL_JOINT_SPREAD, INITIAL_JOINT_SPREAD, C.NUM_JOINTS)
-            d.qpos[3:7] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
-            d.qpos[2] += drop
-            d.qpos[self.index.link_qpos] += noise
-            d.qpos[self.index.rotor_qpos] += noise
+            yaw, drop = self.rng.uniform(-np.pi, np.pi), self.rng.uniform(0.0, START_DROP)
+            noise = self.rng.uniform(-START_JOINT_SPREAD, START_JOINT_SPREAD, C.NUM_JOINTS)
+            d.qpos[:] = start_pose(
+                d.qpos.copy(),
+                self.index.link_qpos,
+                self.index.rotor_qpos,
+                yaw,
+                drop,
+                noise,
+                free_base=not self.robot.sim.fixed_base,
+            )
         mujoco.mj_forward(m, d)
         self.history[:] = 0.0
 
@@ -94,15 +99,19 @@ class MujocoHardware(Hardware):
         """Holds `current` for one control period through the delay line and the motor model."""
         m, d = self.model, self.data
         self.command[:] = current if self.enabled else 0.0
+        self.saturated[:] = False
         for _ in range(self.n_substeps):
-            self.history[:-1] = self.history[1:]
-            self.history[-1] = self.command
-            delayed = sensors.delayed_command(self.history, self.delay_steps)
-            out = actuator.motor_torque(delayed, d.qvel[self.index.rotor_dof], self.robot.actuator)
+            self.history, out = actuation.actuation_substep(
+                self.history,
+                self.command,
+                d.qvel[self.index.rotor_dof],
+                self.delay_steps,
+                self.robot.actuator,
+            )
             d.ctrl[self.index.actuator_ids] = out.torque
             mujoco.mj_step(m, d)
+            self.saturated |= out.saturated
         self.applied_current[:] = out.current
-        self.saturated[:] = out.saturated
         if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
             raise HardwareError("mujoco backend: the physics diverged (non-finite state)")
         self.sequence += 1
