@@ -3,42 +3,18 @@ the in-process mujoco backend, 10 % frame loss, and the hardware process killed 
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import numpy as np
 import pytest
 
-from hexapod_mjx.controllers import config
-from hexapod_mjx.export.bundle import export_bundle
-from hexapod_mjx.runtime import bundle as B
 from hexapod_mjx.runtime import udp_protocol as P
 from hexapod_mjx.runtime.bringup import Stage
 from hexapod_mjx.runtime.controller import RuntimeController
 from hexapod_mjx.runtime.hardware import SensorBuffer
-from hexapod_mjx.runtime.loop import run_loop
 from hexapod_mjx.runtime.mujoco_backend import MujocoHardware
 from hexapod_mjx.runtime.safety import Fault
-from hexapod_mjx.runtime.tick_log import TickLog, read_events, read_log
 from hexapod_mjx.runtime.udp_backend import UdpHardware
 
 TICKS = 500  # 2 s: bring-up and half a second of walking
-
-
-@pytest.fixture(scope="module")
-def bundle(tmp_path_factory):
-    return B.load_bundle(export_bundle(tmp_path_factory.mktemp("b") / "bundle", config.thesis_controller()))
-
-
-def _hw_sim(*extra: str) -> tuple[subprocess.Popen, int]:
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "hexapod_mjx.cli", "hw-sim", "--port", "0", "--idle-timeout", "5", *extra],
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    line = proc.stdout.readline()
-    assert line.startswith("hw-sim listening on 127.0.0.1:"), line
-    return proc, int(line.rsplit(":", 1)[1])
 
 
 def test_frames_round_trip_and_bad_frames_are_named():
@@ -61,42 +37,20 @@ def test_frames_round_trip_and_bad_frames_are_named():
         P.decode(data, P.SENSORS)  # a command frame where sensors are expected
 
 
-def _run(bundle, hardware, ticks, tmp_path, name):
-    controller = RuntimeController(bundle)
-    hardware.open()
-    log = TickLog(tmp_path / name, {})
-    try:
-        result = run_loop(hardware, controller, ticks, paced=False, log=log)
-    finally:
-        log.close()
-        hardware.close()
-    return result, read_log(tmp_path / name)[1], read_events(tmp_path / name)
-
-
-def test_udp_lockstep_equals_the_in_process_backend(bundle, tmp_path):
-    proc, port = _hw_sim("--seed", "2")
-    try:
-        result, udp, _ = _run(
-            bundle, UdpHardware("127.0.0.1", port, receive_timeout=1.0), TICKS, tmp_path, "u"
-        )
-    finally:
-        proc.kill()
-        proc.wait()
-    local, mj, _ = _run(
-        bundle, MujocoHardware(bundle.controller.controller.robot, seed=2), TICKS, tmp_path, "m"
-    )
+def test_udp_lockstep_equals_the_in_process_backend(thesis_bundle, tmp_path, hw_sim, run_logged):
+    _, port = hw_sim("--seed", "2")
+    udp_hardware = UdpHardware("127.0.0.1", port, receive_timeout=1.0)
+    result, udp, _ = run_logged(RuntimeController(thesis_bundle), udp_hardware, TICKS, tmp_path / "u")
+    local_hardware = MujocoHardware(thesis_bundle.controller.controller.robot, seed=2)
+    local, mj, _ = run_logged(RuntimeController(thesis_bundle), local_hardware, TICKS, tmp_path / "m")
     assert result.faults == 0 and udp["fresh"].all() and udp["stage"][-1] == Stage.WALK
     assert np.array_equal(udp["command"], mj["command"])  # same physics, sensors, noise: bit for bit
 
 
-def test_ten_percent_frame_loss_is_bridged_and_counted(bundle, tmp_path):
-    proc, port = _hw_sim("--loss", "0.1", "--seed", "4")
+def test_ten_percent_frame_loss_is_bridged_and_counted(thesis_bundle, tmp_path, hw_sim, run_logged):
+    _, port = hw_sim("--loss", "0.1", "--seed", "4")
     hardware = UdpHardware("127.0.0.1", port, receive_timeout=0.02)
-    try:
-        result, rec, events = _run(bundle, hardware, TICKS, tmp_path, "loss")
-    finally:
-        proc.kill()
-        proc.wait()
+    result, rec, events = run_logged(RuntimeController(thesis_bundle), hardware, TICKS, tmp_path / "loss")
     stale = int((~rec["fresh"]).sum())
     assert 0.12 < stale / len(rec) < 0.27  # 1 - 0.9^2 = 19 % of ticks lose the command or its reply
     assert hardware.lost == stale
@@ -123,14 +77,10 @@ class KillsServer(UdpHardware):
         return super().read(out)
 
 
-def test_killed_hardware_process_trips_the_watchdog(bundle, tmp_path):
-    proc, port = _hw_sim()
+def test_killed_hardware_process_trips_the_watchdog(thesis_bundle, tmp_path, hw_sim, run_logged):
+    proc, port = hw_sim()
     hardware = KillsServer(proc, port, kill_tick=420)
-    try:
-        result, rec, events = _run(bundle, hardware, TICKS, tmp_path, "kill")
-    finally:
-        proc.kill()
-        proc.wait()
+    result, rec, events = run_logged(RuntimeController(thesis_bundle), hardware, TICKS, tmp_path / "kill")
     assert result.end == "fault" and result.faults == Fault.STALE_SENSOR
     assert [e["kind"] for e in events] == ["STALE_SENSOR"] and "watchdog" in events[0]["cause"]
     trip = events[0]["tick"]

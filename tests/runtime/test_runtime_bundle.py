@@ -12,24 +12,12 @@ from hexapod_mjx.controllers import config
 from hexapod_mjx.export.bundle import export_bundle
 from hexapod_mjx.runtime import bundle as B
 
+SHIPPED_POLICY = pathlib.Path(__file__).resolve().parents[2] / "checkpoints" / "residual_policy.onnx"
+
 
 @pytest.fixture()
 def exported(tmp_path: pathlib.Path) -> pathlib.Path:
     return export_bundle(tmp_path / "bundle", config.thesis_controller())
-
-
-def rehash(path: pathlib.Path) -> None:
-    """Rewrites the manifest's hashes: a consistent but edited bundle (tests the content checks)."""
-    manifest = json.loads((path / B.MANIFEST).read_text())
-    manifest["files"] = {name: B.sha256(path / name) for name in manifest["files"]}
-    (path / B.MANIFEST).write_text(json.dumps(manifest))
-
-
-def edit_json(path: pathlib.Path, name: str, change) -> None:
-    """Applies `change` to the parsed JSON file `name` of the bundle at `path` (its hash left as it was)."""
-    doc = json.loads((path / name).read_text())
-    change(doc)
-    (path / name).write_text(json.dumps(doc))
 
 
 def test_export_load_round_trip(exported):
@@ -43,7 +31,7 @@ def test_export_load_round_trip(exported):
     assert all(len(h) == 64 for h in loaded.manifest["files"].values())
 
 
-def test_tampered_file_is_refused_naming_it(exported):
+def test_tampered_file_is_refused_naming_it(exported, edit_json):
     edit_json(exported, B.CONTROLLER, lambda d: d["command"].update(speed=0.3))
     with pytest.raises(ValueError, match="controller.json has sha256 .* changed after export"):
         B.load_bundle(exported)
@@ -66,7 +54,7 @@ def test_missing_and_unlisted_files_are_refused(exported):
         B.load_bundle(exported)
 
 
-def test_manifest_schema_and_version_are_checked(exported):
+def test_manifest_schema_and_version_are_checked(exported, edit_json):
     edit_json(exported, B.MANIFEST, lambda d: d.update(schema=99))
     with pytest.raises(ValueError, match="'schema' = 99"):
         B.load_bundle(exported)
@@ -75,14 +63,14 @@ def test_manifest_schema_and_version_are_checked(exported):
         B.load_bundle(exported)
 
 
-def test_out_of_range_parameter_is_refused_naming_the_field(exported):
+def test_out_of_range_parameter_is_refused_naming_the_field(exported, edit_json, rehash):
     edit_json(exported, B.CONTROLLER, lambda d: d["controller"]["walking"].update(switching=2.0))
     rehash(exported)
     with pytest.raises(ValueError, match="switching = 2.0.*allowed range"):
         B.load_bundle(exported)
 
 
-def test_interface_mismatch_is_refused_naming_the_field(exported):
+def test_interface_mismatch_is_refused_naming_the_field(exported, edit_json, rehash):
     edit_json(exported, B.INTERFACE, lambda d: d.update(control_dt=0.001))
     rehash(exported)
     with pytest.raises(ValueError, match="'control_dt' = 0.001, but the bundle's parameters give 0.004"):
@@ -107,7 +95,7 @@ def test_export_refuses_a_non_empty_directory(exported):
         export_bundle(exported, config.thesis_controller())
 
 
-def test_cli_export_and_refusal_to_run_a_tampered_bundle(tmp_path, capsys):
+def test_cli_export_and_refusal_to_run_a_tampered_bundle(tmp_path, capsys, edit_json):
     params = tmp_path / "gait.json"
     ctrl = config.thesis_controller()
     config.save_controller(params, ctrl.controller, config.NominalCommand(speed=0.08), {"name": "slow"})
@@ -139,12 +127,11 @@ def test_the_shipped_policy_brings_its_training_metadata(tmp_path):
 
     from hexapod_mjx.runtime.policy import training_metadata
 
-    shipped = pathlib.Path(__file__).parent.parent / "checkpoints" / "residual_policy.onnx"
-    doc = training_metadata(str(shipped))
-    assert doc == json.loads(shipped.with_suffix(".json").read_text())
+    doc = training_metadata(str(SHIPPED_POLICY))
+    assert doc == json.loads(SHIPPED_POLICY.with_suffix(".json").read_text())
     assert doc["format"] == "hexapod-mjx residual policy"
     assert {a["name"] for a in doc["action"]} == {"foot_offset", "current"}
-    alone = shutil.copy(shipped, tmp_path / "policy.onnx")
+    alone = shutil.copy(SHIPPED_POLICY, tmp_path / "policy.onnx")
     assert training_metadata(str(alone)) is None
     (tmp_path / "policy.json").write_text(json.dumps({"format": "other"}))
     with pytest.raises(ValueError, match="not a residual policy metadata file"):
@@ -154,9 +141,8 @@ def test_the_shipped_policy_brings_its_training_metadata(tmp_path):
 def test_cli_export_takes_the_policy_gain_from_its_metadata_or_the_option(tmp_path, capsys):
     """The bundle of the shipped policy carries its metadata's scales and ``residual_gain``;
     ``--residual-gain`` overrides the gain, and a gain outside (0, 1] is refused by argparse."""
-    shipped = pathlib.Path(__file__).parent.parent / "checkpoints" / "residual_policy.onnx"
-    trained = B.policy_scales_of(json.loads(shipped.with_suffix(".json").read_text()))
-    common = ["export", "--policy", str(shipped), "--no-native-tick", "--out"]
+    trained = B.policy_scales_of(json.loads(SHIPPED_POLICY.with_suffix(".json").read_text()))
+    common = ["export", "--policy", str(SHIPPED_POLICY), "--no-native-tick", "--out"]
     assert main([*common, str(tmp_path / "as_shipped")]) == 0
     assert B.load_bundle(tmp_path / "as_shipped").policy_scales == trained
     assert main([*common, str(tmp_path / "third"), "--residual-gain", "0.3"]) == 0

@@ -13,8 +13,6 @@ import sys
 import pytest
 
 import hexapod_mjx.runtime
-from hexapod_mjx.controllers import config
-from hexapod_mjx.export.bundle import export_bundle
 
 # Top-level names that must not be in sys.modules after importing a runtime module.
 HEAVY = ("jax", "jaxlib", "flax", "torch", "onnxruntime", "brax")
@@ -66,7 +64,6 @@ assert result.faults == 0 and result.stages[-1] == 3, result
 """
 
 
-def test_exported_bundle_runs_without_jax_or_torch(tmp_path):
+def test_exported_bundle_runs_without_jax_or_torch(thesis_bundle):
     """Export here (JAX), then load and walk through the bring-up in a fresh interpreter."""
-    path = export_bundle(tmp_path / "bundle", config.thesis_controller())
-    assert loaded_heavy(RUN, str(path)) == []
+    assert loaded_heavy(RUN, str(thesis_bundle.path)) == []

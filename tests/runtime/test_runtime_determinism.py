@@ -4,8 +4,6 @@ equals the JAX controller in float64 on the recorded trajectory to 1e-9."""
 from __future__ import annotations
 
 import pathlib
-import subprocess
-import sys
 
 import jax
 import jax.numpy as jnp
@@ -14,7 +12,6 @@ import pytest
 
 from hexapod_mjx import constants as C
 from hexapod_mjx.controllers import config, gait, residual, walking
-from hexapod_mjx.export.bundle import export_bundle
 from hexapod_mjx.runtime import bundle as B
 from hexapod_mjx.runtime.bringup import Stage, residual_fade, stage_at
 from hexapod_mjx.runtime.controller import RuntimeController
@@ -22,50 +19,33 @@ from hexapod_mjx.runtime.hardware import count_resolution, encoder_angles
 from hexapod_mjx.runtime.loop import run_loop
 from hexapod_mjx.runtime.mujoco_backend import MujocoHardware
 from hexapod_mjx.runtime.replay_backend import ReplayHardware
-from hexapod_mjx.runtime.tick_log import TickLog, read_log
+from hexapod_mjx.runtime.tick_log import read_log
 
 SECONDS = 3.0  # bring-up 1.52 s, then 1.5 s of walking
 
 
-def _record(bundle_path: pathlib.Path, seed: int) -> tuple[pathlib.Path, pathlib.Path]:
+def _record(run_logged, bundle: B.Bundle, seed: int) -> tuple[pathlib.Path, pathlib.Path]:
     """Runs a bundle on the mujoco backend for `SECONDS`, logging every tick next to the bundle."""
-    controller = RuntimeController(B.load_bundle(bundle_path))
+    controller = RuntimeController(bundle)
     hardware = MujocoHardware(controller.robot, seed=seed)
-    hardware.open()
-    log_path = bundle_path.parent / "run.log"
-    log = TickLog(log_path, {"backend": "mujoco"})
-    result = run_loop(hardware, controller, int(SECONDS / controller.dt), paced=False, log=log)
-    log.close()
+    log_path = bundle.path.parent / "run.log"
+    ticks = int(SECONDS / controller.dt)
+    result, _, _ = run_logged(controller, hardware, ticks, log_path, header={"backend": "mujoco"})
     assert result.faults == 0 and result.end == "time"
-    return bundle_path, log_path
+    return bundle.path, log_path
 
 
 @pytest.fixture(scope="module")
-def recorded(tmp_path_factory) -> tuple[pathlib.Path, pathlib.Path]:
+def recorded(tmp_path_factory, export_thesis, run_logged) -> tuple[pathlib.Path, pathlib.Path]:
     """A bundle of the thesis controller and the log of a mujoco run of it."""
-    return _record(
-        export_bundle(tmp_path_factory.mktemp("runtime") / "bundle", config.thesis_controller()), 3
-    )
+    return _record(run_logged, export_thesis(tmp_path_factory.mktemp("runtime")), 3)
 
 
 @pytest.fixture(scope="module")
-def recorded_with_policy(tmp_path_factory) -> tuple[pathlib.Path, pathlib.Path]:
+def recorded_with_policy(tmp_path_factory, export_thesis, run_logged) -> tuple[pathlib.Path, pathlib.Path]:
     """The same with a random residual MLP in the bundle (faded in while walking)."""
-    from hexapod_mjx.benchmarks.runtime import random_policy_onnx
-
-    root = tmp_path_factory.mktemp("runtime_policy")
-    onnx = random_policy_onnx(root / "policy.onnx", hidden=(32,))
-    scales = B.PolicyScales(0.02, 0.3, gain=0.7)
-    path = export_bundle(root / "bundle", config.thesis_controller(), policy_onnx=onnx, policy_scales=scales)
-    return _record(path, 4)
-
-
-def _replay(bundle_path: pathlib.Path, log_path: pathlib.Path) -> np.ndarray:
-    controller = RuntimeController(B.load_bundle(bundle_path))
-    hardware = ReplayHardware(log_path)
-    hardware.open()
-    run_loop(hardware, controller, len(hardware.records) + 1, paced=False)
-    return hardware.commands[: hardware.written]
+    bundle = export_thesis(tmp_path_factory.mktemp("runtime_policy"), policy_hidden=(32,))
+    return _record(run_logged, bundle, 4)
 
 
 def test_the_run_walks_through_every_stage(recorded):
@@ -78,35 +58,20 @@ def test_the_run_walks_through_every_stage(recorded):
     assert np.abs(walk["command"]).max() > 0.5  # the controller works, not a zero command
 
 
-def test_replay_is_bit_identical_twice_and_to_the_recording(recorded):
+def test_replay_is_bit_identical_twice_and_to_the_recording(recorded, replay_commands):
     bundle_path, log_path = recorded
     _, rec = read_log(log_path)
-    first, second = _replay(bundle_path, log_path), _replay(bundle_path, log_path)
+    first, second = (replay_commands(RuntimeController(B.load_bundle(bundle_path)), log_path) for _ in "ab")
     assert first.shape == rec["command"].shape
     assert np.array_equal(first, second)
     assert np.array_equal(first, rec["command"])
 
 
-def test_replay_in_another_process_is_bit_identical(recorded, tmp_path):
+def test_replay_in_another_process_is_bit_identical(recorded, tmp_path, hexapod):
     bundle_path, log_path = recorded
     out = tmp_path / "replay.log"
-    cmd = [
-        sys.executable,
-        "-m",
-        "hexapod_mjx.cli",
-        "run",
-        "--bundle",
-        str(bundle_path),
-        "--hardware",
-        "replay",
-        "--replay",
-        str(log_path),
-        "--free-run",
-        "--quiet",
-        "--log",
-        str(out),
-    ]
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    argv = ["run", "--bundle", str(bundle_path), "--hardware", "replay", "--replay", str(log_path)]
+    done = hexapod(*argv, "--free-run", "--quiet", "--log", str(out))
     assert done.returncode == 0, done.stderr
     _, original = read_log(log_path)
     _, replayed = read_log(out)
@@ -214,11 +179,11 @@ def test_memoized_numpy_constants_are_exact_read_only_and_bypassed_under_jax(mon
     assert np.array_equal(cached, currents())
 
 
-def test_a_paced_replay_that_spins_gives_the_same_commands_at_the_rate(recorded):
+def test_a_paced_replay_that_spins_gives_the_same_commands_at_the_rate(recorded, replay_commands):
     """Pacing, with the last 2 ms of each 4 ms period busy-waited (`run_loop(spin_us=...)`),
     changes when a tick runs, not what it computes; the absolute deadlines hold the mean period."""
     bundle_path, log_path = recorded
-    free = _replay(bundle_path, log_path)
+    free = replay_commands(RuntimeController(B.load_bundle(bundle_path)), log_path)
     controller = RuntimeController(B.load_bundle(bundle_path))
     hardware = ReplayHardware(log_path)
     hardware.open()

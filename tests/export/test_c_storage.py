@@ -1,7 +1,7 @@
 """Shared storage of generated C's local arrays (`export.c_storage`): arrays that are live at
 the same time never overlap, the arenas are smaller than the arrays they hold, and the planned
 source computes what the unplanned one does (the native tick's parity with NumPy,
-tests/test_runtime_native_tick.py, runs on the planned source)."""
+tests/runtime/test_runtime_native_tick.py, runs on the planned source)."""
 
 from __future__ import annotations
 

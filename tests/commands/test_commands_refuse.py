@@ -5,8 +5,6 @@ traceback. Each case is refused before any compilation or simulation, so the fil
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import pytest
 
@@ -64,11 +62,9 @@ def test_every_command_has_a_refusal_case():
 
 
 @pytest.mark.parametrize(("argv", "message"), CASES, ids=[" ".join(a) for a, _ in CASES])
-def test_bad_input_is_one_line_and_exit_status_2(files, argv, message):
+def test_bad_input_is_one_line_and_exit_status_2(files, argv, message, hexapod):
     argv = [a.format(d=files) for a in argv]
-    done = subprocess.run(
-        [sys.executable, "-m", "hexapod_mjx.cli", *argv], capture_output=True, text=True, timeout=120
-    )
+    done = hexapod(*argv, timeout=120)
     assert done.returncode == 2, (done.returncode, done.stderr[-2000:])
     assert "Traceback" not in done.stderr, done.stderr[-2000:]
     last = done.stderr.strip().splitlines()[-1]
@@ -76,18 +72,13 @@ def test_bad_input_is_one_line_and_exit_status_2(files, argv, message):
     assert last.startswith(f"hexapod {argv[0]}"), last
 
 
-def test_a_file_that_is_not_a_tick_log_is_refused_by_replay(files, tmp_path):
+def test_a_file_that_is_not_a_tick_log_is_refused_by_replay(files, tmp_path, thesis_bundle, hexapod):
     """``hexapod run --hardware replay`` with a file that is not a tick log (a traceback on
     f985752): one line naming the file, before the loop starts."""
-    from hexapod_mjx.controllers import config
-    from hexapod_mjx.export.bundle import export_bundle
-
-    bundle = export_bundle(tmp_path / "b", config.thesis_controller(), native_tick=False)
+    bundle = thesis_bundle.path
     for log in (files / "text.bin", files / "missing.log"):
         argv = ["run", "--bundle", str(bundle), "--hardware", "replay", "--replay", str(log)]
-        done = subprocess.run(
-            [sys.executable, "-m", "hexapod_mjx.cli", *argv], capture_output=True, text=True, timeout=120
-        )
+        done = hexapod(*argv, timeout=120)
         assert done.returncode == 2 and "Traceback" not in done.stderr, done.stderr[-2000:]
         assert done.stderr.strip().splitlines() == [
             f"hexapod run: {log}: not a hexapod-mjx tick log (magic b'HXTICKLG' missing)"
@@ -95,5 +86,5 @@ def test_a_file_that_is_not_a_tick_log_is_refused_by_replay(files, tmp_path):
     truncated = tmp_path / "truncated.log"
     truncated.write_bytes(b"HXTICKLG\xff\xff")
     argv = ["run", "--bundle", str(bundle), "--hardware", "replay", "--replay", str(truncated)]
-    done = subprocess.run([sys.executable, "-m", "hexapod_mjx.cli", *argv], capture_output=True, text=True)
+    done = hexapod(*argv, timeout=120)
     assert done.returncode == 2 and "its header does not read" in done.stderr, done.stderr[-2000:]

@@ -10,7 +10,6 @@ import numpy as np
 import onnxruntime
 import pytest
 import torch
-from test_runtime_bundle import edit_json, rehash
 
 from hexapod_mjx.benchmarks.runtime import random_policy_onnx
 from hexapod_mjx.controllers import config, residual
@@ -18,11 +17,9 @@ from hexapod_mjx.export.bundle import export_bundle
 from hexapod_mjx.runtime import bundle as B
 from hexapod_mjx.runtime.bringup import Stage
 from hexapod_mjx.runtime.controller import RuntimeController
-from hexapod_mjx.runtime.loop import run_loop
 from hexapod_mjx.runtime.mujoco_backend import MujocoHardware
 from hexapod_mjx.runtime.policy import MlpPolicy
 from hexapod_mjx.runtime.replay_backend import ReplayHardware
-from hexapod_mjx.runtime.tick_log import TickLog, read_log
 
 OBS, ACT = residual.observation_size(), 36
 SCALES = B.PolicyScales(foot_offset=0.02, current=0.3)
@@ -83,35 +80,36 @@ def test_policy_without_scales_or_wrong_size_is_refused(onnx_policy, tmp_path):
         )
 
 
-def test_policy_is_faded_in_while_walking_and_replays_bit_identically(policy_bundle, tmp_path):
+def test_policy_is_faded_in_while_walking_and_replays_bit_identically(
+    policy_bundle, tmp_path, run_logged, replay_commands
+):
     controller = RuntimeController(policy_bundle)
     hardware = MujocoHardware(controller.robot, seed=5)
-    hardware.open()
-    log = TickLog(tmp_path / "run.log", {})
-    result = run_loop(hardware, controller, 560, paced=False, log=log)
-    log.close()
-    _, rec = read_log(tmp_path / "run.log")
+    result, rec, _ = run_logged(controller, hardware, 560, tmp_path / "run.log")
     assert result.faults == 0
     walking = rec["stage"] == Stage.WALK
     assert not rec["action"][~walking].any() and np.abs(rec["action"][walking]).max() > 0.01
-    replay = ReplayHardware(tmp_path / "run.log")
-    replay.open()
-    run_loop(replay, RuntimeController(policy_bundle), len(rec) + 1, paced=False)
-    assert np.array_equal(replay.commands[: replay.written], rec["command"])
+    replayed = replay_commands(RuntimeController(policy_bundle), tmp_path / "run.log")
+    assert np.array_equal(replayed, rec["command"])
 
 
-def _with_policy_edit(bundle, tmp_path, edit):
-    """A copy of `bundle` whose interface's policy part `edit` changed, the manifest's hash
-    updated (so only the value check can refuse it)."""
-    path = tmp_path / "b"
-    shutil.copytree(bundle.path, path)
-    edit_json(path, B.INTERFACE, lambda doc: edit(doc["policy"]))
-    rehash(path)
-    return path
+@pytest.fixture()
+def with_policy_edit(tmp_path, edit_json, rehash):
+    """`with_policy_edit(bundle, edit)`: a copy of `bundle` whose interface's policy part `edit`
+    changed, the manifest's hash updated (so only the value check can refuse it)."""
+
+    def copy(bundle, edit):
+        path = tmp_path / "b"
+        shutil.copytree(bundle.path, path)
+        edit_json(path, B.INTERFACE, lambda doc: edit(doc["policy"]))
+        rehash(path)
+        return path
+
+    return copy
 
 
-def test_a_bad_action_scale_is_refused_naming_it(policy_bundle, tmp_path):
-    path = _with_policy_edit(policy_bundle, tmp_path, lambda p: p["action"][1].update(scale=-0.3))
+def test_a_bad_action_scale_is_refused_naming_it(policy_bundle, with_policy_edit):
+    path = with_policy_edit(policy_bundle, lambda p: p["action"][1].update(scale=-0.3))
     with pytest.raises(ValueError, match="policy action 'current' scale = -0.3; allowed range: >= 0"):
         B.load_bundle(path)
 
@@ -148,7 +146,9 @@ def test_residual_gain_scales_the_action_applied_and_fed_back():
     np.testing.assert_allclose(part.current[:-1], 0.6 * full.current[:-1], rtol=1e-15)
 
 
-def test_the_bundle_carries_the_residual_gain_to_the_runtime(onnx_policy, policy_bundle, tmp_path):
+def test_the_bundle_carries_the_residual_gain_to_the_runtime(
+    onnx_policy, policy_bundle, tmp_path, run_logged
+):
     """A bundle exported at gain 0.6, on the readings of a gain-1 run (replayed), applies 0.6
     times its first walking action; the gain is read back from the interface."""
     gained = B.load_bundle(
@@ -162,20 +162,11 @@ def test_the_bundle_carries_the_residual_gain_to_the_runtime(onnx_policy, policy
     assert gained.policy_scales.gain == 0.6 and gained.interface["policy"]["residual_gain"] == 0.6
     assert policy_bundle.policy_scales.gain == 1.0
     controller = RuntimeController(policy_bundle)
-    hardware = MujocoHardware(controller.robot, seed=6)
-    hardware.open()
-    log = TickLog(tmp_path / "run.log", {})
-    run_loop(hardware, controller, 520, paced=False, log=log)
-    log.close()
-    _, rec = read_log(tmp_path / "run.log")
+    _, rec, _ = run_logged(controller, MujocoHardware(controller.robot, seed=6), 520, tmp_path / "run.log")
     first = int(np.argmax(np.abs(rec["action"]).max(axis=1) > 0))
     assert first > 0 and rec["stage"][first] == Stage.WALK
     replay = ReplayHardware(tmp_path / "run.log")
-    replay.open()
-    log = TickLog(tmp_path / "gained.log", {})
-    run_loop(replay, RuntimeController(gained), first + 1, paced=False, log=log)
-    log.close()
-    _, again = read_log(tmp_path / "gained.log")
+    _, again, _ = run_logged(RuntimeController(gained), replay, first + 1, tmp_path / "gained.log")
     assert not again["action"][first - 1].any()
     np.testing.assert_allclose(again["action"][first], 0.6 * rec["action"][first], rtol=1e-12, atol=0)
 
@@ -189,7 +180,7 @@ def test_the_bundle_carries_the_residual_gain_to_the_runtime(onnx_policy, policy
         (None, "missing field 'residual_gain'"),
     ],
 )
-def test_a_bad_residual_gain_is_refused_naming_it(policy_bundle, tmp_path, gain, message):
+def test_a_bad_residual_gain_is_refused_naming_it(policy_bundle, with_policy_edit, gain, message):
     def edit(policy):
         if gain is None:
             del policy["residual_gain"]
@@ -197,4 +188,4 @@ def test_a_bad_residual_gain_is_refused_naming_it(policy_bundle, tmp_path, gain,
             policy["residual_gain"] = gain
 
     with pytest.raises(ValueError, match=message):
-        B.load_bundle(_with_policy_edit(policy_bundle, tmp_path, edit))
+        B.load_bundle(with_policy_edit(policy_bundle, edit))

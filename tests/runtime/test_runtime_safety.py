@@ -9,15 +9,13 @@ import pytest
 
 from hexapod_mjx import kinematics
 from hexapod_mjx.controllers import config
-from hexapod_mjx.export.bundle import export_bundle
-from hexapod_mjx.runtime import bundle as B
 from hexapod_mjx.runtime.bringup import Stage
 from hexapod_mjx.runtime.controller import RuntimeController
 from hexapod_mjx.runtime.hardware import SensorBuffer, motor_counts_per_rev
 from hexapod_mjx.runtime.loop import run_loop
 from hexapod_mjx.runtime.mujoco_backend import MujocoHardware
 from hexapod_mjx.runtime.safety import Fault, SafetyLimits, Supervisor, limited_current
-from hexapod_mjx.runtime.tick_log import TickLog, events_path, read_events, read_log
+from hexapod_mjx.runtime.tick_log import events_path, read_log
 
 FAULT_TICK = 420  # in the walking stage (starts at tick 380)
 
@@ -54,28 +52,25 @@ class Faulty(MujocoHardware):
 
 
 @pytest.fixture(scope="module")
-def bundle(tmp_path_factory):
-    return B.load_bundle(export_bundle(tmp_path_factory.mktemp("b") / "bundle", config.thesis_controller()))
-
-
-@pytest.fixture(scope="module")
-def native_bundle(tmp_path_factory, native_cache):
+def native_bundle(tmp_path_factory, native_cache, export_thesis):
     """The same bundle with tick.c: its walking ticks run the compiled update (`hexapod_update`),
     whose margin and current peak the supervisor reads instead of checking in NumPy."""
-    out = tmp_path_factory.mktemp("native") / "bundle"
-    return B.load_bundle(export_bundle(out, config.thesis_controller(), native_tick=True))
+    return export_thesis(tmp_path_factory.mktemp("native"), native_tick=True)
 
 
-def _run(bundle, fault: str, tmp_path, tick_backend: str = "numpy"):
-    controller = RuntimeController(bundle, tick_backend=tick_backend)
-    assert (controller.compiled_update is not None) == (tick_backend == "native")
-    hardware = Faulty(controller.robot, fault)
-    hardware.open()
-    log = TickLog(tmp_path / "run.log", {})
-    result = run_loop(hardware, controller, 600, paced=False, log=log)
-    log.close()
-    _, records = read_log(tmp_path / "run.log")
-    return result, hardware, records, read_events(tmp_path / "run.log")
+@pytest.fixture()
+def faulty_run(tmp_path, run_logged):
+    """`faulty_run(bundle, fault, tick_backend="numpy")`: 600 ticks on `Faulty` hardware; the loop's
+    result, the hardware, the log's records and its events."""
+
+    def run(bundle, fault: str, tick_backend: str = "numpy"):
+        controller = RuntimeController(bundle, tick_backend=tick_backend)
+        assert (controller.compiled_update is not None) == (tick_backend == "native")
+        hardware = Faulty(controller.robot, fault)
+        result, records, events = run_logged(controller, hardware, 600, tmp_path / "run.log")
+        return result, hardware, records, events
+
+    return run
 
 
 @pytest.mark.parametrize(
@@ -89,10 +84,10 @@ def _run(bundle, fault: str, tmp_path, tick_backend: str = "numpy"):
 )
 @pytest.mark.parametrize("tick_backend", ["numpy", "native"])
 def test_sensor_fault_ends_in_the_safe_state_with_its_cause(
-    bundle, native_bundle, tmp_path, fault, bit, cause, ticks_to_trip, tick_backend
+    thesis_bundle, native_bundle, faulty_run, fault, bit, cause, ticks_to_trip, tick_backend
 ):
-    native = tick_backend == "native"
-    result, hardware, rec, events = _run(native_bundle if native else bundle, fault, tmp_path, tick_backend)
+    bundle = native_bundle if tick_backend == "native" else thesis_bundle
+    result, hardware, rec, events = faulty_run(bundle, fault, tick_backend)
     assert result.end == "fault" and result.faults == bit
     assert [e["kind"] for e in events] == [bit.name] and cause in events[0]["cause"]
     trip = events[0]["tick"]
@@ -103,19 +98,19 @@ def test_sensor_fault_ends_in_the_safe_state_with_its_cause(
     assert np.abs(rec["command"][trip:]).max() == 0.0 and np.abs(rec["command"][:trip]).max() > 0.5
     assert all(not enabled for enabled, _ in hardware.enabled_log[trip:])  # drives off
     assert (rec["faults"][trip:] == bit).all() and len(rec) == trip + 1 + int(
-        0.1 / bundle.controller.controller.robot.sim.ctrl_dt
+        0.1 / thesis_bundle.controller.controller.robot.sim.ctrl_dt
     )
 
 
-def test_a_ticks_events_are_logged_and_reported_after_its_command_is_written(bundle, tmp_path):
+def test_a_ticks_events_are_logged_and_reported_after_its_command_is_written(
+    thesis_bundle, tmp_path, run_logged
+):
     """The tick of a fault writes its command (zero) before its event goes to the events file and
     to the report callback, and the next tick's write finds both done: the event I/O never
     delays a command."""
-    controller = RuntimeController(bundle)
+    controller = RuntimeController(thesis_bundle)
     hardware = Faulty(controller.robot, "nan")
-    hardware.open()
     path = tmp_path / "run.log"
-    log = TickLog(path, {})
     reported, at_write = [], []
     write = hardware.write
 
@@ -124,16 +119,15 @@ def test_a_ticks_events_are_logged_and_reported_after_its_command_is_written(bun
         write(current)
 
     hardware.write = recording_write
-    result = run_loop(hardware, controller, 600, paced=False, log=log, report=reported.append)
-    log.close()
+    result, _, events = run_logged(controller, hardware, 600, path, report=reported.append)
     trip = result.events[0].tick
     assert result.faults == Fault.NONFINITE_SENSOR and reported == result.events
     assert at_write[trip] == (0, 0) and at_write[trip + 1][0] == 1 and at_write[trip + 1][1] > 0
-    assert [e["tick"] for e in read_events(path)] == [trip]
+    assert [e["tick"] for e in events] == [trip]
 
 
-def test_a_report_that_raises_ends_the_loop_with_the_drives_off(bundle):
-    controller = RuntimeController(bundle)
+def test_a_report_that_raises_ends_the_loop_with_the_drives_off(thesis_bundle):
+    controller = RuntimeController(thesis_bundle)
     hardware = Faulty(controller.robot, "nan")
     hardware.open()
     reports = []
@@ -147,8 +141,8 @@ def test_a_report_that_raises_ends_the_loop_with_the_drives_off(bundle):
     assert not hardware.enabled and len(reports) == 1 and reports[0].tick >= FAULT_TICK
 
 
-def test_encoder_mismatch_at_start_never_enables_the_drives(bundle, tmp_path):
-    result, hardware, rec, events = _run(bundle, "mismatch", tmp_path)
+def test_encoder_mismatch_at_start_never_enables_the_drives(thesis_bundle, faulty_run):
+    result, hardware, rec, events = faulty_run(thesis_bundle, "mismatch")
     assert result.faults == Fault.ENCODER_MISMATCH
     assert (
         events[0]["tick"] == 0
@@ -157,8 +151,8 @@ def test_encoder_mismatch_at_start_never_enables_the_drives(bundle, tmp_path):
     assert not any(enabled for enabled, _ in hardware.enabled_log) and not rec["command"].any()
 
 
-def test_no_sensor_frame_at_start_never_enables_the_drives(bundle, tmp_path):
-    result, hardware, rec, events = _run(bundle, "silent", tmp_path)
+def test_no_sensor_frame_at_start_never_enables_the_drives(thesis_bundle, faulty_run):
+    result, hardware, rec, events = faulty_run(thesis_bundle, "silent")
     assert result.faults == Fault.STALE_SENSOR and events[0]["tick"] == 0
     assert events[0]["cause"] == "no sensor frame at start"
     assert not any(enabled for enabled, _ in hardware.enabled_log) and not rec["command"].any()
@@ -244,19 +238,15 @@ def test_nonfinite_command_trips_and_sends_zero():
     assert sup.faults == Fault.NONFINITE_COMMAND and not out.any() and "leg1_motor1" in events[0].cause
 
 
-def test_sigint_is_an_e_stop_with_a_summary(tmp_path):
+def test_sigint_is_an_e_stop_with_a_summary(thesis_bundle, tmp_path, hexapod_process):
     """``hexapod run`` (paced, real time) stopped by SIGINT: E-stop fault, drives off, summary, exit 3."""
     import json
     import signal
     import subprocess
-    import sys
     import time
 
-    export_bundle(tmp_path / "b", config.thesis_controller())
-    cmd = [sys.executable, "-m", "hexapod_mjx.cli", "run", "--bundle", str(tmp_path / "b"), "--seconds", "60"]
-    proc = subprocess.Popen(
-        [*cmd, "--log", str(tmp_path / "run.log")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-    )
+    argv = ["run", "--bundle", str(thesis_bundle.path), "--seconds", "60", "--log", str(tmp_path / "run.log")]
+    proc = hexapod_process(*argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 60
     while "stage TO_HOME" not in (line := proc.stderr.readline()) and time.monotonic() < deadline:
         assert line, "hexapod run ended early"
