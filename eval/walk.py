@@ -11,6 +11,8 @@ Optional per-robot physics (`PhysicsVariation`) and per-tick pushes on the torso
 from __future__ import annotations
 
 import dataclasses
+import functools
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
@@ -163,6 +165,7 @@ def walk_rollouts(
     variation: PhysicsVariation | None = None,
     force: Any = None,
     policy: ResidualPolicy | None = None,
+    progress: Callable[[float], None] | None = None,
 ) -> tuple[list[dict], WalkSeries]:
     """Runs `batch` robots per command schedule, all schedules in one batch of
     ``batch * len(schedules)``; returns the metrics of each schedule and the whole series
@@ -173,6 +176,7 @@ def walk_rollouts(
         (payload, parameter shifts), or None for the nominal model.
       force: (ticks, batch * len(schedules), 3) horizontal pushes on the torso, N, or None.
       policy: a residual policy on top of `ctrl` (`closed_loop_scan`), or None.
+      progress: called with the seconds simulated so far (`closed_loop_scan`), or None.
     """
     if not schedules:
         raise ValueError("schedules: allowed: a non-empty list of segment lists")
@@ -192,7 +196,7 @@ def walk_rollouts(
     state = sim.reset(rng, total, variation=variation, qpos=initial_poses(sim, total, seed))
     cstate = jax.vmap(lambda _: walking.init_walking(ctrl, jnp))(jnp.arange(total))
     force = None if force is None else jnp.asarray(force, sim.dtype)
-    series = closed_loop_scan(sim, ctrl, state, cstate, commands, force, policy)
+    series = closed_loop_scan(sim, ctrl, state, cstate, commands, force, policy, progress)
     series = jax.tree_util.tree_map(np.asarray, series)
     metrics = [
         walk_metrics(
@@ -217,9 +221,10 @@ def walk_rollout(
     batch: int,
     seed: int = 0,
     sim: HexapodSim | None = None,
+    progress: Callable[[float], None] | None = None,
 ) -> tuple[dict, WalkSeries]:
     """Runs the walking controller on one schedule; returns (metrics, series)."""
-    metrics, series = walk_rollouts(ctrl, [segments], seconds, batch, seed, sim)
+    metrics, series = walk_rollouts(ctrl, [segments], seconds, batch, seed, sim, progress=progress)
     return metrics[0], series
 
 
@@ -236,6 +241,7 @@ def closed_loop_scan(
     commands,
     force: Any = None,
     policy: ResidualPolicy | None = None,
+    progress: Callable[[float], None] | None = None,
 ) -> WalkSeries:
     """The controller in the loop with the simulator, one jitted `lax.scan` over the ticks.
 
@@ -247,6 +253,11 @@ def closed_loop_scan(
         ``xfrc_applied`` at its centre of mass) held during each tick: pushes.
       policy: optional residual policy (`policy_step` every tick, its action added as in
         `envs.hexapod_env.HexapodEnv`).
+      progress: optional; called with the seconds simulated so far: 0 once the program is
+        compiled (ahead of time), then after every call of it. The ticks then run in calls of
+        about a second each (`_progress_chunk`) of a program that also returns its final state,
+        so XLA fuses it differently: the same ticks, equal to the single call to float32
+        round-off (not bit for bit); the series comes back as NumPy arrays.
 
     Compiled once per structure: the controller is a pytree argument whose float parameters
     (gait, joint, body, contact and walking parameters and the robot's pose; the rest of the
@@ -273,7 +284,23 @@ def closed_loop_scan(
         _PROGRAMS[key] = run
     weights = None if policy is None else [op.constant for op in policy.ops]
     home = (sim.home_qpos[sim.link_qpos], sim.home_qpos[sim.rotor_qpos])
-    return run(ctrl, weights, home, state, cstate, commands, force)
+    if progress is None:
+        return run(ctrl, weights, home, state, cstate, None, commands, force)
+    ticks = commands.velocity.shape[0]
+    chunk = _progress_chunk(ticks, int(round(1.0 / ctrl.robot.sim.ctrl_dt)))
+    part = lambda tree, k: jax.tree_util.tree_map(lambda x: x[k * chunk : (k + 1) * chunk], tree)  # noqa: E731
+    programs: dict[bool, Any] = {}  # compiled ahead, by whether the policy's memory is an input yet
+    parts, memory = [], None
+    for k in range(ticks // chunk):
+        args = (ctrl, weights, home, state, cstate, memory, part(commands, k), part(force, k))
+        if (memory is None) not in programs:
+            programs[memory is None] = run.lower(*args, with_carry=True).compile()
+            if k == 0:
+                progress(0.0)
+        (state, cstate, memory), series = programs[memory is None](*args)
+        parts.append(jax.tree_util.tree_map(np.asarray, series))
+        progress((k + 1) * chunk * ctrl.robot.sim.ctrl_dt)
+    return jax.tree_util.tree_map(lambda *x: np.concatenate(x), *parts)
 
 
 def _closed_loop_program(sim: HexapodSim, policy_template):
@@ -281,8 +308,8 @@ def _closed_loop_program(sim: HexapodSim, policy_template):
     (None: no policy); each controller structure is its own trace of it."""
     contact = jax.vmap(sim.foot_contact)
 
-    @jax.jit
-    def run(ctrl, weights, home, state, cstate, commands, force):
+    @functools.partial(jax.jit, static_argnames="with_carry")
+    def run(ctrl, weights, home, state, cstate, memory, commands, force, with_carry=False):
         dt = ctrl.robot.sim.ctrl_dt  # static: the robot's timing is treedef data
         tick = jax.vmap(lambda s, m, c, res: walking.walking_step(s, m, c, ctrl, jnp, res))
         policy = None
@@ -338,14 +365,25 @@ def _closed_loop_program(sim: HexapodSim, policy_template):
             )
             return (state, cstate, memory), out
 
-        r = state.readings
-        memory = None
-        if policy is not None:
+        if policy is not None and memory is None:  # the first tick: the readings before, action 0
+            r = state.readings
             actions = jnp.zeros((r.joint_angle.shape[0], 2 * r.joint_angle.shape[1]), sim.dtype)
             memory = (r.joint_angle, r.motor_angle, actions)
-        return jax.lax.scan(body, (state, cstate, memory), (commands, force))[1]
+        carry, series = jax.lax.scan(body, (state, cstate, memory), (commands, force))
+        return (carry, series) if with_carry else series
 
     return run
+
+
+def _progress_chunk(ticks: int, per_second: int) -> int:
+    """Ticks per call when progress is reported: a divisor of `ticks` between half a second and
+    two seconds of ticks (every call then runs the one compiled program), else all of them."""
+    for chunk in sorted(
+        range(max(1, per_second // 2), 2 * per_second + 1), key=lambda c: abs(c - per_second)
+    ):
+        if ticks % chunk == 0:
+            return chunk
+    return ticks
 
 
 def walk_metrics(ctrl: walking.WalkingController, segments: list[Segment], series: WalkSeries) -> dict:

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from hexapod_mjx.commands.args import positive_float_arg, refuse, write_json_result
+from hexapod_mjx.commands.progress import Progress
 
 DEFAULT_ROOT = Path("checkpoints")
 
@@ -68,32 +69,13 @@ def config_from_args(args: argparse.Namespace):
     return config
 
 
-class _Progress:
-    """Generation, objective, speed and CoT: a rich progress bar on a terminal, lines otherwise."""
+class _TuneProgress(Progress):
+    """Generation, objective, speed and CoT against the budget (`progress.Progress`)."""
 
     def __init__(self, budget_seconds: float, method: str):
-        from rich.console import Console
-        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-        self.console = Console(stderr=True)
-        self.live = self.console.is_terminal
-        self.progress = Progress(
-            TextColumn(f"[bold]tune {method}"),
-            BarColumn(),
-            TextColumn("{task.fields[info]}"),
-            TimeElapsedColumn(),
-            console=self.console,
-            disable=not self.live,
-        )
-        self.task = self.progress.add_task("tune", total=budget_seconds, info="compiling ...")
+        super().__init__(f"tune {method}", budget_seconds, "s of budget")
         self.best = float("inf")
-
-    def __enter__(self):
-        self.progress.__enter__()
-        return self
-
-    def __exit__(self, *exc):
-        self.progress.__exit__(*exc)
+        self.phase("compiling ...")
 
     def __call__(self, record: dict) -> None:
         self.best = min(self.best, record["loss"])
@@ -102,9 +84,7 @@ class _Progress:
             f"speed {record['speed']:.3f} m/s  CoT {record['cost_of_transport']:.2f}  "
             f"falls {record['fallen']:.2f}"
         )
-        self.progress.update(self.task, completed=record["elapsed_seconds"], info=info)
-        if not self.live:
-            print(f"[tune] {record['elapsed_seconds']:7.1f} s  {info}", file=sys.stderr, flush=True)
+        self.update(record["elapsed_seconds"], info)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -125,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
             )
         if not args.resume and (run_dir / "meta.json").exists():
             return refuse("tune", f"{run_dir} already holds a run; --resume it or pick --run-dir")
-        with _Progress(config.budget_minutes * 60.0, config.method) as progress:
+        with _TuneProgress(config.budget_minutes * 60.0, config.method) as progress:
             result = tune.run(
                 config,
                 run_dir,

@@ -11,14 +11,10 @@ Exit status 0 when no robot fell, 1 when one did, 2 for a refused input.
 from __future__ import annotations
 
 import argparse
-import sys
+import time
 
 from hexapod_mjx.commands.args import batch_sizes_arg, positive_float_arg, refuse, write_json_result
-
-
-def progress(message: str) -> None:
-    """A progress line on stderr (stdout carries only the JSON)."""
-    print(f"[walk] {message}", file=sys.stderr, flush=True)
+from hexapod_mjx.commands.progress import Progress
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -104,9 +100,9 @@ def walk_controller(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    """Walks the batch; prints the metrics (exit 0; 1 when a robot fell; 2 for a refused input)."""
-    import time
+    """Walks the batch; prints the metrics (exit 0; 1 when a robot fell; 2 for a refused input).
 
+    Progress on stderr (`progress.Progress`): compiling, then the seconds simulated."""
     from hexapod_mjx.eval.walk import Segment, walk_rollout
 
     try:
@@ -116,17 +112,26 @@ def run(args: argparse.Namespace) -> int:
     vx, vy, yaw_rate = command.velocity
     segment = Segment(0.0, vx=vx, vy=vy, yaw_rate=yaw_rate)
     robots = args.batch[0]
-    progress(f"{robots} robots x {args.seconds:g} s in MJX ({args.params}): compiling and walking ...")
-    start = time.perf_counter()
-    metrics, series = walk_rollout(ctrl, [segment], args.seconds, robots, args.seed)
-    elapsed = time.perf_counter() - start
-    progress(f"walked in {elapsed:.1f} s ({robots * args.seconds / elapsed:.1f} robot-seconds per second)")
-    metrics["params"] = args.params
-    if args.plot:
-        from hexapod_mjx.eval.plots import plot_walk
+    with Progress("walk", args.seconds, "s simulated") as progress:
+        progress.phase(f"{robots} robots, controller {args.params}: compiling the closed loop ...")
+        clock = {"start": time.perf_counter()}
 
-        plot_walk(ctrl, series, args.plot)
-        progress(f"plot in {args.plot}")
+        def simulated(seconds: float) -> None:
+            now = time.perf_counter()
+            if seconds == 0.0:  # compiled; the walk starts
+                progress.line(f"compiled in {now - clock['start']:.1f} s; walking ...")
+                clock["walking"] = now
+            else:
+                rate = robots * seconds / (now - clock["walking"])
+                progress.update(seconds, f"{rate:.1f} robot-seconds per second")
+
+        metrics, series = walk_rollout(ctrl, [segment], args.seconds, robots, args.seed, progress=simulated)
+        metrics["params"] = args.params
+        if args.plot:
+            from hexapod_mjx.eval.plots import plot_walk
+
+            plot_walk(ctrl, series, args.plot)
+            progress.line(f"plot in {args.plot}")
     write_json_result(metrics, args.json)
     return 0 if metrics["falls"] == 0 else 1
 
