@@ -98,7 +98,7 @@ def sensed_observation(
 class ResidualScales(NamedTuple):
     """How a residual-task action in [-1, 1] maps to the controller: the one type of the residual
     action scales, with the one default of each. The env's task (`envs.task.TaskParams`
-    ``foot_offset_scale``, ``current_scale``), the training run (`ResidualConfig.current_scale`),
+    ``foot_offset_scale``, ``current_scale``), the training run (`TrainConfig.current_scale`),
     the exported policy and the runtime's bundle (`runtime.bundle.PolicyScales`, this type) take
     theirs from it.
 
