@@ -8,8 +8,9 @@ runtime (`hexapod_mjx.runtime`), written against an array namespace ``xp`` with 
   finite-difference rates, the gait phase as sin/cos, the command and the last action;
 * `residual_from_action`: a residual-task action in [-1, 1] (36,) as a `walking.Residual`, foot
   offsets (18, times ``foot_offset_scale`` m) then motor currents (18, times ``current_scale`` A);
-* `policy_action` and `policy_correction`: a trained policy in the loop, from the readings to the
-  residual (the NumPy runtime, its compiled ticks and the evaluation's rollouts all call them).
+* `sanitize_action`: an action as applied in training, in the gymnasium front end and deployed;
+* `policy_correction`: a trained policy in the loop, from the readings to the residual (the NumPy
+  runtime, its compiled ticks and the evaluation's rollouts all call it).
 """
 
 from __future__ import annotations
@@ -99,7 +100,7 @@ class ResidualScales(NamedTuple):
     """How a residual-task action in [-1, 1] maps to the controller: the one type of the residual
     action scales, with the one default of each. The env's task (`envs.task.TaskParams`
     ``foot_offset_scale``, ``current_scale``), the training run (`TrainConfig.current_scale`),
-    the exported policy and the runtime's bundle (`runtime.bundle.PolicyScales`, this type) take
+    the exported policy and the runtime's bundle (`runtime.bundle`) take
     theirs from it.
 
     Attributes:
@@ -107,7 +108,7 @@ class ResidualScales(NamedTuple):
         0.10 m stroke).
       current: A of residual motor current per unit action (0.5: 10 % of the 5 A amplifier
         limit, the value the shipped policy was trained and exported with).
-      gain: the share of the trained residual applied, in (0, 1] (`policy_action`): 1 as
+      gain: the share of the trained residual applied, in (0, 1] (`sanitize_action`): 1 as
         trained; less to trade the policy's robustness gain for the base's economy.
     """
 
@@ -127,15 +128,56 @@ def residual_from_action(action: Any, foot_offset_scale: Any, current_scale: Any
     )
 
 
-def policy_action(raw: Any, residual_gain: Any = 1.0, xp: Any = np) -> tuple[Any, Any]:
-    """A policy's raw output as the action applied: clipped to [-1, 1] and scaled by
-    `residual_gain` (in (0, 1]: the share of the trained residual a deployment applies, the
-    policy metadata's ``residual_gain``; 1 during training), and NaN where it is not finite (a
-    broken policy then reaches the runtime's safety supervisor as a non-finite command, not as a
-    bounded one); with whether it asked for more than [-1, 1]. The scaled action is also the
-    ``last_action`` the policy sees next tick, as the training env records the action it applied."""
-    clipped = xp.any(xp.abs(raw) > 1.0)
-    return xp.where(xp.isfinite(raw), residual_gain * xp.clip(raw, -1.0, 1.0), xp.nan), clipped
+ACTION_MODES = ("train", "gym", "deploy")
+
+
+class SanitizedAction(NamedTuple):
+    """An action as applied (`sanitize_action`), with what was done to it."""
+
+    action: Any  # the action applied
+    nonfinite: Any  # bool: some element was not finite
+    clipped: Any  # bool: some element was outside [-1, 1]
+
+
+def sanitize_action(
+    raw: Any, mode: str, residual_gain: Any = 1.0, xp: Any = np, name: str = "action"
+) -> SanitizedAction:
+    """A policy's action (..., n) as applied in one of the `ACTION_MODES`, with its flags.
+
+    * ``train`` (the training environment, `envs.hexapod_env`): non-finite elements become 0 and
+      elements outside [-1, 1] are clipped; both are flagged (the env logs them as metrics).
+    * ``gym`` (the gymnasium front end; NumPy): an action with a non-finite element or one
+      outside [-1, 1] is refused: ValueError naming the first such element (`name`) and the range.
+    * ``deploy`` (the runtime, its compiled ticks, the evaluation's rollouts): clipped to [-1, 1]
+      and scaled by `residual_gain` (in (0, 1]: the share of the trained residual a deployment
+      applies, the policy metadata's ``residual_gain``), NaN where it is not finite (a broken
+      policy then reaches the runtime's safety supervisor as a non-finite command, not as a
+      bounded one). The scaled action is also the ``last_action`` the policy sees next tick, as
+      the training env records the action it applied.
+    """
+    nonfinite = ~xp.isfinite(raw)
+    if mode == "train":
+        zeroed = xp.where(nonfinite, 0.0, raw)
+        outside = xp.abs(zeroed) > 1.0
+        return SanitizedAction(xp.clip(zeroed, -1.0, 1.0), xp.any(nonfinite), xp.any(outside))
+    if mode == "deploy":
+        clipped = xp.any(xp.abs(raw) > 1.0)
+        applied = xp.where(nonfinite, xp.nan, residual_gain * xp.clip(raw, -1.0, 1.0))
+        return SanitizedAction(applied, xp.any(nonfinite), clipped)
+    if mode == "gym":
+        outside = np.abs(np.where(nonfinite, 0.0, raw)) > 1.0
+        for bad, what, allowed in (
+            (nonfinite, "non-finite element(s)", "; allowed range: finite values in [-1, 1]"),
+            (outside, "element(s) outside the allowed range [-1, 1]", ""),
+        ):
+            if bad.any():
+                idx = tuple(int(i) for i in np.argwhere(bad)[0])
+                where = "[" + ", ".join(map(str, idx)) + "]"
+                raise ValueError(
+                    f"{name} has {int(bad.sum())} {what}, first {name}{where} = {float(raw[idx])}{allowed}"
+                )
+        return SanitizedAction(raw, False, False)
+    raise ValueError(f"sanitize_action: mode {mode!r}; allowed: {', '.join(ACTION_MODES)}")
 
 
 def policy_correction(
@@ -164,8 +206,8 @@ def policy_correction(
     The policy (observation -> raw action) sees `sensed_observation` of the encoder angles
     relative to the home pose and their finite-difference rates against the previous tick's
     readings (over `dt`), gyro, roll/pitch, the gait phase, the `command` (vx, vy, yaw rate) and its
-    last action. Its `policy_action` (scaled by `residual_gain`) is weighted by `fade` (the
-    runtime's fade-in; 1 elsewhere) and scaled by `residual_from_action`.
+    last action. Its action as deployed (`sanitize_action`, scaled by `residual_gain`) is weighted
+    by `fade` (the runtime's fade-in; 1 elsewhere) and scaled by `residual_from_action`.
     """
     observation = sensed_observation(
         gyro=gyro,
@@ -179,5 +221,5 @@ def policy_correction(
         last_action=last_action,
         xp=xp,
     )
-    action, clipped = policy_action(policy(observation), residual_gain, xp)
+    action, _, clipped = sanitize_action(policy(observation), "deploy", residual_gain, xp)
     return residual_from_action(fade * action, foot_offset_scale, current_scale), action, clipped

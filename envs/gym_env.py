@@ -49,6 +49,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from hexapod_mjx.controllers import residual
 from hexapod_mjx.envs.batched import BatchedEnv
 from hexapod_mjx.envs.hexapod_env import HexapodEnv
 from hexapod_mjx.envs.task import TASKS, TaskParams
@@ -129,10 +130,6 @@ def _to_numpy(obs: dict[str, Any]) -> dict[str, np.ndarray]:
     return {k: np.array(v, dtype=np.float32) for k, v in obs.items()}
 
 
-def _index(idx: tuple[int, ...]) -> str:
-    return "[" + ", ".join(str(int(i)) for i in idx) + "]"
-
-
 def check_action(action: Any, shape: tuple[int, ...], name: str = "action") -> np.ndarray:
     """`action` as a numpy array after checking it: float32 or float64, this shape, finite, every
     element in [-1, 1]; ValueError (naming the problem and the allowed range) otherwise."""
@@ -145,20 +142,7 @@ def check_action(action: Any, shape: tuple[int, ...], name: str = "action") -> n
         raise ValueError(f"{name} dtype {a.dtype}; allowed: float32 or float64 ({expected})")
     if a.shape != shape:
         raise ValueError(f"{name} shape {a.shape}; expected {shape} ({expected})")
-    nonfinite = ~np.isfinite(a)
-    if nonfinite.any():
-        idx = tuple(np.argwhere(nonfinite)[0])
-        raise ValueError(
-            f"{name} has {int(nonfinite.sum())} non-finite element(s), first {name}{_index(idx)} = "
-            f"{float(a[idx])}; allowed range: finite values in [-1, 1]"
-        )
-    outside = np.abs(a) > 1.0
-    if outside.any():
-        idx = tuple(np.argwhere(outside)[0])
-        raise ValueError(
-            f"{name} has {int(outside.sum())} element(s) outside the allowed range [-1, 1], first "
-            f"{name}{_index(idx)} = {float(a[idx])}"
-        )
+    residual.sanitize_action(a, "gym", name=name)  # refuses non-finite or out-of-range elements
     return a
 
 

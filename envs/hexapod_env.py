@@ -19,10 +19,11 @@ Tasks (`TaskParams.task`):
 * ``plain`` (18 actions): joint reference offsets from the home pose (times ``joint_scale``),
   tracked by the thesis joint controllers (Table 7.1); no gait or body control.
 
-Action handling (documented, flagged, never silent): a non-finite action element is replaced by
-0 and flagged in ``metrics["action_nonfinite"]``; elements outside [-1, 1] are clipped and
-flagged in ``metrics["action_clipped"]`` (per robot, this step). The gymnasium front end
-refuses such actions with an error instead.
+Action handling (documented, flagged, never silent; `residual.sanitize_action`'s ``train``
+mode): a non-finite action element is replaced by 0 and flagged in
+``metrics["action_nonfinite"]``; elements outside [-1, 1] are clipped and flagged in
+``metrics["action_clipped"]`` (per robot, this step). The gymnasium front end refuses such
+actions with an error instead (``gym`` mode), and a deployment clips them (``deploy``).
 """
 
 from __future__ import annotations
@@ -38,15 +39,23 @@ from brax.envs.base import Env, State
 from hexapod_mjx import actuator, kinematics
 from hexapod_mjx import constants as C
 from hexapod_mjx.controllers import gait, joint_control, residual, walking
-from hexapod_mjx.envs import randomize, task
+from hexapod_mjx.envs import closed_loop, randomize, task
 from hexapod_mjx.params import TerrainParams
 from hexapod_mjx.sim import HexapodSim, cast_floats, roll_pitch_from_quat, yaw_from_quat
 
 FLAG_METRICS = ("action_nonfinite", "action_clipped")
 # Physical quantities logged in ``metrics`` besides the reward terms: body-frame horizontal speed
-# (m/s), mechanical motor power sum |tau phi'| (W) and the electrical power drawn (W,
-# `actuator.power_drawn`: the reward's electrical_power term, the cost of transport's numerator).
-QUANTITY_METRICS = ("speed", "power_w", "electrical_power_w")
+# (m/s), mechanical motor power sum |tau phi'| (W), the electrical power drawn (W,
+# `actuator.power_drawn`: the reward's electrical_power term, the cost of transport's numerator),
+# and the command tracking errors the reward's tracking terms see: |v_xy - v_cmd| in the body
+# frame (m/s) and |yaw rate - yaw rate command| (rad/s, world frame).
+QUANTITY_METRICS = (
+    "speed",
+    "power_w",
+    "electrical_power_w",
+    "velocity_tracking_error_mps",
+    "yaw_rate_tracking_error_radps",
+)
 
 
 class HexapodEnv(Env):
@@ -143,7 +152,7 @@ class HexapodEnv(Env):
         """One control step of one robot; `action` (action_size,) in [-1, 1]."""
         if action.shape != (self.action_size,):
             raise ValueError(f"action shape {action.shape}; expected ({self.action_size},)")
-        return self._transition(state, action, use_action=True)
+        return self._transition(state, action)
 
     def step_base(self, state: State) -> State:
         """One step of the residual task's base alone: the thesis controller with no residual
@@ -151,15 +160,11 @@ class HexapodEnv(Env):
         action gives the same state bit for bit (tests/test_envs.py)."""
         if self.task.task != "residual":
             raise ValueError(f"step_base: TaskParams.task = {self.task.task!r}; allowed: 'residual'")
-        return self._transition(state, jnp.zeros((self.action_size,), self.dtype), use_action=False)
+        return self._transition(state, jnp.zeros((self.action_size,), self.dtype))
 
-    def _transition(self, state: State, action: jax.Array, use_action: bool) -> State:
+    def _transition(self, state: State, action: jax.Array) -> State:
         t = self.task
-        action = action.astype(self.dtype)
-        nonfinite = ~jnp.isfinite(action)
-        action = jnp.where(nonfinite, 0.0, action)
-        clipped = jnp.abs(action) > 1.0
-        action = jnp.clip(action, -1.0, 1.0)
+        action, nonfinite, clipped = residual.sanitize_action(action.astype(self.dtype), "train", xp=jnp)
         info = dict(state.info)
         rng, k_cmd, k_dir, k_mag, k_push = jax.random.split(info["rng"], 5)
         # command resampling
@@ -178,14 +183,11 @@ class HexapodEnv(Env):
         pushing = info["push_remaining"] > 0.0
         force = jnp.where(pushing, info["push_force"], 0.0)
         info["push_remaining"] = info["push_remaining"] - self.dt
-        sim_state = state.pipeline_state
-        xfrc = sim_state.data.xfrc_applied.at[self.sim.torso_id, :3].set(force)
-        sim_state = sim_state.replace(data=sim_state.data.replace(xfrc_applied=xfrc))
-        # controller and physics
-        controller, current = self._control(
-            info["controller"], sim_state, info["command"], action, use_action
+        # controller and physics: one tick of the closed loop, the push held on the torso
+        control = self._control(info["command"], action)
+        new_sim, controller, _, _ = closed_loop.closed_loop_tick(
+            self.sim, state.pipeline_state, info["controller"], control, push=force
         )
-        new_sim = self.sim.step_one(sim_state, current)
         info["controller"] = controller
         # observe, score, terminate
         obs, quantities = self._observe(new_sim, {**info, "push_force": force}, action)
@@ -219,12 +221,16 @@ class HexapodEnv(Env):
         obs = jax.tree_util.tree_map(lambda x: jnp.where(obs_finite, x, 0.0), obs)
         metrics = dict(state.metrics)
         metrics.update(scaled)
-        metrics["action_nonfinite"] = jnp.any(nonfinite).astype(self.dtype)
-        metrics["action_clipped"] = jnp.any(clipped).astype(self.dtype)
+        metrics["action_nonfinite"] = nonfinite.astype(self.dtype)
+        metrics["action_clipped"] = clipped.astype(self.dtype)
         metrics["speed"] = jnp.linalg.norm(quantities["velocity_body"])
         motor_torque = new_sim.data.actuator_force[self.sim.actuator_ids]
         metrics["power_w"] = jnp.sum(jnp.abs(motor_torque * rotor_velocity))
         metrics["electrical_power_w"] = electrical_power
+        metrics["velocity_tracking_error_mps"] = jnp.linalg.norm(
+            quantities["velocity_body"] - info["command"][:2]
+        )
+        metrics["yaw_rate_tracking_error_radps"] = jnp.abs(quantities["yaw_rate"] - info["command"][2])
         info.update(
             last_action=action,
             prev_joint=r.joint_angle,
@@ -244,33 +250,29 @@ class HexapodEnv(Env):
         return cast_floats(new, self.dtype)
 
     # --- pieces ----------------------------------------------------------------------------------
-    def _control(self, controller, sim_state, command, action, use_action=True):
-        """The motor currents (18,) of the task's controller for this action (residual task with
-        ``use_action`` False: the base controller alone)."""
-        r = sim_state.readings
+    def _control(self, command, action) -> closed_loop.Control:
+        """The task's controller for this tick and action, as the closed loop runs it: the
+        walking controller with the action's residual (residual task; `step_base`'s zero action
+        adds nothing), or joint references from the action (plain task)."""
         robot = self.ctrl.robot
-        if self.task.task == "plain":
+        gait_cmd = gait.gait_command(self.ctrl.gait, command[0], command[1], command[2], xp=jnp)
+        if self.task.task == "residual":
+            correction = residual.residual_from_action(
+                action, self.task.foot_offset_scale, self.task.current_scale
+            )
+            return closed_loop.walking_control(self.ctrl, gait_cmd, correction)
+
+        def plain(controller, r):
             q_ref = jnp.asarray(self.home_dynamic, self.dtype) + self.task.joint_scale * action
             q = kinematics.dynamic_angles(r.joint_angle.reshape(C.NUM_LEGS, 3), jnp).reshape(-1)
             zeros = jnp.zeros_like(q_ref)
             joint_state, current = joint_control.joint_control_step(
                 controller.joint, q_ref, q, zeros, zeros, self.ctrl.joint, self.dt, jnp, act=robot.actuator
             )
-            gait_cmd = gait.gait_command(self.ctrl.gait, command[0], command[1], command[2], xp=jnp)
             gait_state = gait.gait_step(controller.gait, gait_cmd, self.ctrl.gait, robot, self.dt, jnp)
-            return controller._replace(joint=joint_state, gait=gait_state), current
-        correction = residual.residual_from_action(
-            action, self.task.foot_offset_scale, self.task.current_scale
-        )
-        return self._base_tick(controller, r, command, correction)
+            return controller._replace(joint=joint_state, gait=gait_state), current, None
 
-    def _base_tick(self, controller, readings, command, residual):
-        meas = walking.Measurements(
-            readings.joint_angle, readings.motor_angle, readings.gyro, readings.roll_pitch
-        )
-        gait_cmd = gait.gait_command(self.ctrl.gait, command[0], command[1], command[2], xp=jnp)
-        controller, current, _ = walking.walking_step(controller, meas, gait_cmd, self.ctrl, jnp, residual)
-        return controller, current
+        return plain
 
     def _observe(self, sim_state, info, action) -> tuple[dict[str, jax.Array], dict[str, jax.Array]]:
         data, r = sim_state.data, sim_state.readings

@@ -136,8 +136,15 @@ class RslRlVecEnv(VecEnv):
         steps_in = self._to_jax(self.episode_length_buf.to(torch.int32))
         push_scale = jnp.asarray(self._push_scale, self.env.dtype)  # (num_envs,)
         out = self._step(self.state, self._to_jax(actions.to(torch.float32)), steps_in, push_scale)
-        self.state, obs, final_obs, reward, dones, time_outs, log = jax.block_until_ready(out)
-        self.last_jax = {"obs": obs, "reward": reward, "dones": dones, "time_outs": time_outs, "log": log}
+        self.state, obs, final_obs, reward, dones, time_outs, log, metrics = jax.block_until_ready(out)
+        self.last_jax = {
+            "obs": obs,
+            "reward": reward,
+            "dones": dones,
+            "time_outs": time_outs,
+            "log": log,
+            "metrics": metrics,
+        }
         self._write_lengths(torch.from_dlpack(self.state.steps))
         self._obs = self._tensordict(obs)
         log_t = torch.from_dlpack(log)
@@ -167,6 +174,17 @@ class RslRlVecEnv(VecEnv):
             shown = float(scale.flat[np.argmin(inside)])
             raise ValueError(f"push_scale = {shown!r}; allowed range: [0, 1]")
         self._push_scale = np.broadcast_to(scale, (self.num_envs,)).copy()
+
+    def step_metrics(self) -> dict[str, np.ndarray]:
+        """Each robot's ``metrics`` of the last `step` (`hexapod_env.HexapodEnv`: the scaled
+        reward terms, the action flags and the physical quantities), (num_envs,) NumPy arrays:
+        for a robot whose episode ended in that step, its last step's, not the new episode's."""
+        return {k: np.asarray(v) for k, v in self.last_jax["metrics"].items()}
+
+    def torso_xy(self) -> np.ndarray:
+        """(num_envs, 2) each robot's torso position on the ground plane (m, world frame) now:
+        after a reset, the new episode's start."""
+        return np.asarray(self.state.env.pipeline_state.data.qpos[:, :2])
 
     def get_state(self) -> dict[str, Any]:
         """The batch as host arrays (``{"env_state": BatchState of NumPy arrays,
@@ -214,7 +232,7 @@ class RslRlVecEnv(VecEnv):
         means += [jnp.mean(res.terminated.astype(jnp.float32)), jnp.mean(res.truncated.astype(jnp.float32))]
         dones = res.terminated | res.truncated
         reward = res.reward.astype(jnp.float32)
-        return new, res.obs, res.final_obs, reward, dones, res.truncated, jnp.stack(means)
+        return new, res.obs, res.final_obs, reward, dones, res.truncated, jnp.stack(means), res.metrics
 
     def _to_jax(self, tensor: torch.Tensor) -> jax.Array:
         """A torch tensor as a JAX array on the env's device, zero-copy where DLPack allows."""

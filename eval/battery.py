@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from hexapod_mjx import actuator
 from hexapod_mjx import constants as C
 from hexapod_mjx.controllers import walking
 from hexapod_mjx.envs.task import TaskParams, fallen
@@ -340,7 +341,7 @@ def scenario_metrics(
     speed = pose["speed_mps"]
     act = robot.actuator
     p_mech = M.mechanical_power(series.motor_torque[s], series.motor_velocity[s]).mean(axis=0)
-    p_el = M.electrical_power(series.motor_current[s], series.motor_velocity[s], act).mean(axis=0)
+    p_el = actuator.power_drawn(series.motor_current[s], series.motor_velocity[s], act).mean(axis=0)
     swing = M.swing_tracking_error(series.joint_error[s], series.stance_weight[s])
     every = slice(skip, None, 5)  # the support polygon every 20 ms
     margin = M.static_stability_margin(
@@ -350,8 +351,8 @@ def scenario_metrics(
         **pose,
         "power_mechanical_w": p_mech,
         "power_electrical_w": p_el,
-        "cot_mechanical": M.cost_of_transport(p_mech, mass, speed),
-        "cot_electrical": M.cost_of_transport(p_el, mass, speed),
+        "cot_mechanical": actuator.cost_of_transport(p_mech, mass, speed),
+        "cot_electrical": actuator.cost_of_transport(p_el, mass, speed),
         "swing_tracking_error_rad": swing.mean(axis=-1),
         **{f"swing_tracking_error_j{j + 1}_rad": swing[:, j] for j in range(3)},
         "foot_slip_mps": M.foot_slip_speed(series.feet[s, :, :, :2], series.foot_contact[s], dt),

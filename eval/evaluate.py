@@ -26,7 +26,7 @@ import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
-from hexapod_mjx.controllers import config, walking
+from hexapod_mjx.controllers import config, residual, walking
 from hexapod_mjx.eval import battery, walk
 
 
@@ -152,7 +152,7 @@ def residual_policy(
     check_policy_scales(scales, str(meta))
     ops = load_ops(meta.with_suffix(".npz"))
     base = config.parse_controller_document(doc["base_controller"], f"{meta}: base_controller")
-    return base, walk.ResidualPolicy(ops, *scales), doc
+    return base, walk.ResidualPolicy(ops, residual.ResidualScales(*scales)), doc
 
 
 def _runtime_controller_file() -> config.ControllerFile:

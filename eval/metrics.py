@@ -75,7 +75,7 @@ def tilt_statistics(roll_pitch: np.ndarray) -> dict[str, np.ndarray]:
 def average_speed(position_xy: np.ndarray, dt: float) -> np.ndarray:
     """Straight-line distance from the first to the last tick over the elapsed time (robots,)."""
     duration = (position_xy.shape[0] - 1) * dt
-    return np.linalg.norm(position_xy[-1] - position_xy[0], axis=-1) / duration
+    return actuator.speed_of_progress(position_xy[-1] - position_xy[0], duration)
 
 
 def froude_number(speed: np.ndarray, leg_length: float, g: float = GRAVITY) -> np.ndarray:
@@ -101,13 +101,6 @@ def mechanical_power(torque: np.ndarray, velocity: np.ndarray) -> np.ndarray:
     """Positive and negative work both cost, sum over joints of |tau phi'| (W), (..., joints) ->
     (...): the motors' joint-side mechanical power with no regeneration."""
     return np.sum(np.abs(torque * velocity), axis=-1)
-
-
-# The electrical power drawn by the motors (W), (..., joints) -> (...), and the cost of transport:
-# the one definition of each is in `hexapod_mjx.actuator` (`power_drawn`, `cost_of_transport`);
-# these names keep the metrics' vocabulary in one namespace.
-electrical_power = actuator.power_drawn
-cost_of_transport = actuator.cost_of_transport
 
 
 # --- feet ----------------------------------------------------------------------------------------

@@ -19,12 +19,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from hexapod_mjx import actuator
 from hexapod_mjx.controllers import gait, residual, walking
+from hexapod_mjx.envs import closed_loop
 from hexapod_mjx.envs.randomize import random_pose
 from hexapod_mjx.envs.task import TaskParams, fallen
 from hexapod_mjx.eval import metrics as M
 from hexapod_mjx.params import PoseParams, register_pytrees
-from hexapod_mjx.sim import HexapodSim, PhysicsVariation, roll_pitch_from_quat, yaw_from_quat
+from hexapod_mjx.sim import HexapodSim, PhysicsVariation, cast_floats, roll_pitch_from_quat, yaw_from_quat
 
 register_pytrees()  # `closed_loop_scan` passes the controller to its jitted loop as a pytree
 
@@ -62,13 +64,12 @@ class WalkSeries(NamedTuple):
 
 class ResidualPolicy(NamedTuple):
     """A trained residual policy in the loop: its operation chain (`runtime.policy`, the exported
-    ONNX graph with the normalizer), the action scales it was trained with (m, A) and the share
-    of its residual applied (`residual.policy_action`; the metadata's ``residual_gain``)."""
+    ONNX graph with the normalizer) and its `residual.ResidualScales` (the action scales it was
+    trained with, m and A, and the share of its residual applied: the metadata's
+    ``residual_gain``, `residual.sanitize_action`)."""
 
     ops: list
-    foot_offset_scale: float
-    current_scale: float
-    residual_gain: float = 1.0
+    scales: residual.ResidualScales = residual.DEFAULT_SCALES
 
 
 def zero_policy(policy: ResidualPolicy) -> ResidualPolicy:
@@ -109,7 +110,7 @@ def policy_step(
     angles relative to the `home` (joint, motor) pose, their finite-difference rates against the
     last tick's readings, gyro, roll and pitch, the gait `phase`, the `command` (vx, vy, yaw rate)
     and its last action; `memory` = (last joint, last motor readings, last action). Its action
-    (float32, as trained) is clipped to [-1, 1], scaled by the policy's ``residual_gain`` and by
+    (float32, as trained) is clipped to [-1, 1], scaled by the policy's gain (``scales.gain``) and by
     `residual.residual_from_action`:
     `residual.policy_correction`, as the runtime does.
     """
@@ -131,9 +132,9 @@ def policy_step(
         command=command,
         last_action=last,
         fade=1.0,
-        foot_offset_scale=policy.foot_offset_scale,
-        current_scale=policy.current_scale,
-        residual_gain=policy.residual_gain,
+        foot_offset_scale=policy.scales.foot_offset,
+        current_scale=policy.scales.current,
+        residual_gain=policy.scales.gain,
         xp=xp,
     )
     return correction, (joint, motor, action)
@@ -194,7 +195,8 @@ def walk_rollouts(
         )
     rng = jax.random.PRNGKey(seed)
     state = sim.reset(rng, total, variation=variation, qpos=initial_poses(sim, total, seed))
-    cstate = jax.vmap(lambda _: walking.init_walking(ctrl, jnp))(jnp.arange(total))
+    # in the simulator's dtype, whatever x64 promotes: the closed loop returns it so (chunks feed it back)
+    cstate = cast_floats(jax.vmap(lambda _: walking.init_walking(ctrl, jnp))(jnp.arange(total)), sim.dtype)
     force = None if force is None else jnp.asarray(force, sim.dtype)
     series = closed_loop_scan(sim, ctrl, state, cstate, commands, force, policy, progress)
     series = jax.tree_util.tree_map(np.asarray, series)
@@ -272,7 +274,7 @@ def closed_loop_scan(
         kinds = tuple(
             (op.kind, None if op.constant is None else np.shape(op.constant), op.alpha) for op in policy.ops
         )
-        structure = (kinds, policy.foot_offset_scale, policy.current_scale, policy.residual_gain)
+        structure = (kinds, policy.scales)
     # the standing pose only sets the model's home keyframe, which stepping does not read
     model = dataclasses.replace(sim.params, pose=PoseParams())
     key = (model, jnp.dtype(sim.dtype).name, jax.tree_util.tree_structure(ctrl), structure, force is None)
@@ -305,71 +307,66 @@ def closed_loop_scan(
 
 def _closed_loop_program(sim: HexapodSim, policy_template):
     """The jitted closed loop of `closed_loop_scan` for policies shaped like `policy_template`
-    (None: no policy); each controller structure is its own trace of it."""
-    contact = jax.vmap(sim.foot_contact)
+    (None: no policy): `envs.closed_loop.closed_loop_rollout` per robot, vmapped over the batch,
+    recording the `WalkSeries`; each controller structure is its own trace of it."""
+
+    def record(acc, tick: closed_loop.Tick):
+        data, state, info = tick.state.data, tick.state, tick.info
+        return acc, WalkSeries(
+            base=data.qpos[:7],
+            joint_error=(info.q_ref - info.q).reshape(18),
+            height_estimate=info.height,
+            saturated=state.readings.current_saturated | state.diverged,
+            base_velocity=data.qvel[:6],
+            joints=data.qpos[7:],
+            com=data.subtree_com[sim.torso_id],
+            feet=data.geom_xpos[sim.foot_geoms],
+            foot_contact=sim.foot_contact(data),
+            stance_weight=info.stance_weight,
+            motor_current=state.readings.motor_current,
+            motor_velocity=data.qvel[sim.rotor_dof],
+            motor_torque=data.actuator_force[sim.actuator_ids],
+            spring_deflection=sim.spring_deflection(state),
+            diverged=state.diverged,
+        )
 
     @functools.partial(jax.jit, static_argnames="with_carry")
     def run(ctrl, weights, home, state, cstate, memory, commands, force, with_carry=False):
         dt = ctrl.robot.sim.ctrl_dt  # static: the robot's timing is treedef data
-        tick = jax.vmap(lambda s, m, c, res: walking.walking_step(s, m, c, ctrl, jnp, res))
         policy = None
         if policy_template is not None:
             ops = [op._replace(constant=w) for op, w in zip(policy_template.ops, weights, strict=True)]
-            policy = policy_template._replace(ops=ops)
-        step_policy = jax.vmap(
-            lambda r, memory, phase, command: policy_step(
-                policy,
-                r.joint_angle,
-                r.motor_angle,
-                r.gyro,
-                r.roll_pitch,
-                memory,
-                phase,
-                command,
-                home,
-                dt,
-                jnp,
+            template = policy_template._replace(ops=ops)
+
+            def policy(r, memory, phase, command):
+                return policy_step(
+                    template,
+                    r.joint_angle,
+                    r.motor_angle,
+                    r.gyro,
+                    r.roll_pitch,
+                    memory,
+                    phase,
+                    command,
+                    home,
+                    dt,
+                    jnp,
+                )
+
+            if memory is None:  # the first tick: the readings before, action 0
+                r = state.readings
+                actions = jnp.zeros((r.joint_angle.shape[0], 2 * r.joint_angle.shape[1]), sim.dtype)
+                memory = (r.joint_angle, r.motor_angle, actions)
+
+        def one_robot(state, cstate, memory, commands, force):
+            (state, cstate, memory, _), series = closed_loop.closed_loop_rollout(
+                sim, ctrl, state, cstate, commands, record, pushes=force, policy=policy, memory=memory
             )
+            return (state, cstate, memory), series
+
+        carry, series = jax.vmap(one_robot, in_axes=(0, 0, 0, 1, 1), out_axes=(0, 1))(
+            state, cstate, memory, commands, force
         )
-
-        def body(carry, inputs):
-            state, cstate, memory = carry
-            command, push = inputs
-            r = state.readings
-            meas = walking.Measurements(r.joint_angle, r.motor_angle, r.gyro, r.roll_pitch)
-            res = None
-            if policy is not None:
-                res, memory = step_policy(r, memory, cstate.gait.phase, command.velocity)
-            cstate, current, info = tick(cstate, meas, command, res)
-            if push is not None:
-                xfrc = state.data.xfrc_applied.at[:, sim.torso_id, :3].set(push)
-                state = state.replace(data=state.data.replace(xfrc_applied=xfrc))
-            state = sim.step(state, current)
-            data = state.data
-            out = WalkSeries(
-                base=data.qpos[:, :7],
-                joint_error=(info.q_ref - info.q).reshape(-1, 18),
-                height_estimate=info.height,
-                saturated=state.readings.current_saturated | state.diverged[:, None],
-                base_velocity=data.qvel[:, :6],
-                joints=data.qpos[:, 7:],
-                com=data.subtree_com[:, sim.torso_id],
-                feet=data.geom_xpos[:, sim.foot_geoms],
-                foot_contact=contact(data),
-                stance_weight=info.stance_weight,
-                motor_current=state.readings.motor_current,
-                motor_velocity=data.qvel[:, sim.rotor_dof],
-                motor_torque=data.actuator_force[:, sim.actuator_ids],
-                spring_deflection=sim.spring_deflection(state),
-                diverged=state.diverged,
-            )
-            return (state, cstate, memory), out
-
-        if policy is not None and memory is None:  # the first tick: the readings before, action 0
-            r = state.readings
-            actions = jnp.zeros((r.joint_angle.shape[0], 2 * r.joint_angle.shape[1]), sim.dtype)
-            memory = (r.joint_angle, r.motor_angle, actions)
-        carry, series = jax.lax.scan(body, (state, cstate, memory), (commands, force))
         return (carry, series) if with_carry else series
 
     return run
@@ -432,13 +429,13 @@ def walk_metrics(ctrl: walking.WalkingController, segments: list[Segment], serie
 
 def _cost_of_transport(ctrl: walking.WalkingController, series: WalkSeries, skip: int, speed, ok) -> float:
     """Electrical cost of transport after the first cycle, mean over the robots that did not fall:
-    mean positive electrical power of the 18 motors (copper loss included, `M.electrical_power`)
+    mean electrical power drawn by the 18 motors (`actuator.power_drawn`, copper loss included)
     over m g v, with v the robot's straight-line speed."""
     if not ok.any():
         return float("nan")
-    power = M.electrical_power(
+    power = actuator.power_drawn(
         series.motor_current[skip:, ok], series.motor_velocity[skip:, ok], ctrl.robot.actuator
     )
-    cot = M.cost_of_transport(power.mean(axis=0), ctrl.robot.total_mass, speed[ok])
+    cot = actuator.cost_of_transport(power.mean(axis=0), ctrl.robot.total_mass, speed[ok])
     finite = np.isfinite(cot)
     return float(cot[finite].mean()) if finite.any() else float("nan")  # NaN: robots that stood

@@ -100,7 +100,8 @@ def cost_of_transport(
       power: P, the mean power drawn from the supply over the window (W): the mean of
         `power_drawn` (copper loss included, braking motors counted as 0).
       mass: m, the robot's nominal total mass (kg, `HexapodParams.total_mass`).
-      speed: v, the mean speed of progress over the same window (m/s); broadcastable to `power`.
+      speed: v, the speed of progress over the same window (m/s, `speed_of_progress`);
+        broadcastable to `power`.
       xp: array namespace.
       speed_floor: None (the evaluation): NaN where v < `constants.STANDING_SPEED` (1 mm/s),
         where a robot stands and the cost is not defined. A speed (the tuning objective): v is
@@ -113,3 +114,12 @@ def cost_of_transport(
         return power / (mass * GRAVITY * xp.maximum(speed, speed_floor))
     moving = speed >= STANDING_SPEED
     return xp.where(moving, power, xp.nan) / (mass * GRAVITY * xp.where(moving, speed, 1.0))
+
+
+def speed_of_progress(displacement: Any, duration: Any, xp: Any = np, eps: float = 0.0) -> Any:
+    """The speed v of `cost_of_transport`, m/s, (..., 2) -> (...): the straight-line horizontal
+    distance covered over a window, |displacement|, over its `duration` (s). The one definition:
+    the evaluation's metrics (`eval.metrics.average_speed`, from positions), the tuning objective
+    (from the integrated velocity) and the residual comparison all call it. `eps` (m^2) keeps
+    the square root differentiable at zero displacement (the objective's gradients)."""
+    return xp.sqrt(xp.sum(displacement**2, axis=-1) + eps) / duration

@@ -31,6 +31,9 @@ jax.config.update("jax_compilation_cache_dir", str(_CACHE))
 # cache at HEXAPOD_JAX_CACHE (`commands.startup`): the same directory.
 os.environ["HEXAPOD_JAX_CACHE"] = str(_CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+# The commands run in one process (`hexapod --processes` defaults to one per core);
+# tests/test_scaleout.py starts its multi-process runs itself.
+os.environ["HEXAPOD_PROCESSES"] = "1"
 
 # XLA's cheapest optimization level (`jax_disable_most_optimizations`) for the suite's programs,
 # which are compiled once and run briefly: the clean-clone suite is compile-bound. Measured on the
@@ -140,6 +143,7 @@ def export_thesis():
     hidden sizes (`random_policy_onnx`, written to `root`/policy.onnx) rides along at action scales
     0.02 m and 0.3 A and residual gain 0.7; with `native_tick`, tick.c."""
     from hexapod_mjx.controllers import config
+    from hexapod_mjx.controllers.residual import ResidualScales
     from hexapod_mjx.export.bundle import export_bundle
     from hexapod_mjx.runtime import bundle as B
 
@@ -150,7 +154,7 @@ def export_thesis():
 
             policy = dict(
                 policy_onnx=random_policy_onnx(root / "policy.onnx", hidden=policy_hidden),
-                policy_scales=B.PolicyScales(0.02, 0.3, gain=0.7),
+                policy_scales=ResidualScales(0.02, 0.3, gain=0.7),
             )
         path = export_bundle(root / "bundle", config.thesis_controller(), native_tick=native_tick, **policy)
         return B.load_bundle(path)

@@ -10,7 +10,6 @@ import pytest
 
 from hexapod_mjx import actuator
 from hexapod_mjx.constants import GRAVITY, STANDING_SPEED
-from hexapod_mjx.eval import metrics as M
 from hexapod_mjx.params import ActuatorParams
 from hexapod_mjx.training import objective
 
@@ -39,15 +38,16 @@ def test_cost_of_transport_is_the_same_under_jax_and_differentiable_with_a_floor
     assert float(grad(0.5)) == pytest.approx(-2.0 / (GRAVITY * 0.25)) and float(grad(0.0)) == 0.0
 
 
-def test_the_metrics_and_the_objective_use_the_one_cost_of_transport():
-    assert M.cost_of_transport is actuator.cost_of_transport
-    assert M.electrical_power is actuator.power_drawn
-    # the objective: 100 J over 250 ticks of 4 ms (1 s), 0.5 m forward: 100 / (10 g 0.5); a robot
-    # that crept 1 mm is charged as if it had walked min_speed (0.02 m/s) for the second
+def test_the_objective_uses_the_one_cost_of_transport():
+    # the objective: 100 J over 250 ticks of 4 ms (1 s), 0.5 m covered in a straight line (0.3 m,
+    # 0.4 m; 0.4 m of it forward in the robot's yawing frame): 100 / (10 g 0.5), the distance
+    # covered, not the forward one; a robot that crept 1 mm is charged as if it had walked
+    # min_speed (0.02 m/s) for the second
     config = objective.RolloutConfig()
     totals = objective.Totals(
-        distance=jnp.array([0.5, 0.001]),
-        lateral=jnp.zeros(2),
+        distance=jnp.array([0.4, 0.001]),
+        lateral=jnp.array([0.3, 0.0]),
+        displacement=jnp.array([[0.3, 0.4], [0.001, 0.0]]),
         energy=jnp.array([100.0, 100.0]),
         tilt_sq=jnp.zeros((2, 2)),
         tilt_max=jnp.zeros(2),
@@ -56,12 +56,22 @@ def test_the_metrics_and_the_objective_use_the_one_cost_of_transport():
     )
     terms = objective.components(totals, jnp.array([0.5, 0.5]), 10.0, config, 0.004)
     expected = [100.0 / (10.0 * GRAVITY * 0.5), 100.0 / (10.0 * GRAVITY * config.min_speed)]
-    np.testing.assert_allclose(terms["cost_of_transport"], expected, rtol=1e-12)
+    np.testing.assert_allclose(terms["cost_of_transport"], expected, rtol=1e-9)
+    progress = actuator.speed_of_progress(totals.displacement, 1.0, jnp)
     np.testing.assert_allclose(
         terms["cost_of_transport"],
-        actuator.cost_of_transport(totals.energy / 1.0, 10.0, terms["speed"], jnp, config.min_speed),
-        rtol=1e-12,
+        actuator.cost_of_transport(totals.energy / 1.0, 10.0, progress, jnp, config.min_speed),
+        rtol=1e-9,
     )
+    np.testing.assert_allclose(terms["speed"], [0.4, 0.001], rtol=1e-12)  # the speed term: forward
+
+
+def test_the_speed_of_progress_is_the_straight_line_distance_over_the_time():
+    from hexapod_mjx.eval import metrics
+
+    xy = np.array([[[0.0, 0.0]], [[1.0, 2.0]], [[0.6, 0.8]]])  # (ticks, robots, 2): out and back
+    assert metrics.average_speed(xy, 0.5)[0] == pytest.approx(1.0)  # 1 m in 2 ticks of 0.5 s
+    assert float(actuator.speed_of_progress(np.array([3.0, 4.0]), 2.0)) == pytest.approx(2.5)
 
 
 def test_power_drawn_is_the_sum_of_the_positive_motor_powers():

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from hexapod_mjx import actuator
 from hexapod_mjx.envs.task import TaskParams, fallen, rotate_to_body
 from hexapod_mjx.eval import metrics as M
 from hexapod_mjx.params import ActuatorParams
@@ -15,9 +16,9 @@ ACT = ActuatorParams(terminal_resistance=1.0)
 
 def test_cost_of_transport_of_a_known_speed_and_power():
     # 10 kg at 0.5 m/s drawing 49.05 W: P / (m g v) = 49.05 / (10 * 9.81 * 0.5) = 1.
-    assert M.cost_of_transport(np.array([49.05]), 10.0, np.array([0.5]))[0] == pytest.approx(1.0)
+    assert actuator.cost_of_transport(np.array([49.05]), 10.0, np.array([0.5]))[0] == pytest.approx(1.0)
     # twice the power at the same speed: twice the cost; standing still: undefined
-    cot = M.cost_of_transport(np.array([98.1, 5.0]), 10.0, np.array([0.5, 0.0]))
+    cot = actuator.cost_of_transport(np.array([98.1, 5.0]), 10.0, np.array([0.5, 0.0]))
     assert cot[0] == pytest.approx(2.0) and np.isnan(cot[1])
 
 
@@ -28,21 +29,21 @@ def test_speed_of_a_robot_moving_at_a_known_velocity_and_its_cost():
     assert speed[0] == pytest.approx(0.2)
     # 18 motors, each holding 1 A against 1 ohm while stalled: 18 W of copper loss only
     current = np.ones((501, 1, 18))
-    power = M.electrical_power(current, np.zeros_like(current), ACT).mean(axis=0)
+    power = actuator.power_drawn(current, np.zeros_like(current), ACT).mean(axis=0)
     assert power[0] == pytest.approx(18.0)
     # 9.81 kg: CoT = 18 / (9.81 * 9.81 * 0.2)
-    assert M.cost_of_transport(power, 9.81, speed)[0] == pytest.approx(18.0 / (9.81 * 9.81 * 0.2))
+    assert actuator.cost_of_transport(power, 9.81, speed)[0] == pytest.approx(18.0 / (9.81 * 9.81 * 0.2))
 
 
 def test_electrical_power_counts_copper_loss_and_back_emf_without_regeneration():
     k_n = ACT.torque_constant * ACT.gear_ratio  # V s/rad at the joint side
     # 2 A at 1 rad/s joint side: R I^2 = 4 W plus k_t n phi' I
-    assert M.electrical_power(np.array([2.0]), np.array([1.0]), ACT) == pytest.approx(4.0 + 2.0 * k_n)
+    assert actuator.power_drawn(np.array([2.0]), np.array([1.0]), ACT) == pytest.approx(4.0 + 2.0 * k_n)
     # braking at 0.5 rad/s: 4 - 2 k_n 0.5 still drawn; at 2 rad/s the motor returns power: 0
     assert 4.0 - k_n > 0 and 4.0 - 4.0 * k_n < 0
-    assert M.electrical_power(np.array([2.0]), np.array([-0.5]), ACT) == pytest.approx(4.0 - k_n)
-    assert M.electrical_power(np.array([2.0]), np.array([-2.0]), ACT) == pytest.approx(0.0)
-    both = M.electrical_power(np.array([2.0, 2.0]), np.array([1.0, -2.0]), ACT)
+    assert actuator.power_drawn(np.array([2.0]), np.array([-0.5]), ACT) == pytest.approx(4.0 - k_n)
+    assert actuator.power_drawn(np.array([2.0]), np.array([-2.0]), ACT) == pytest.approx(0.0)
+    both = actuator.power_drawn(np.array([2.0, 2.0]), np.array([1.0, -2.0]), ACT)
     assert both == pytest.approx(4.0 + 2.0 * k_n)
 
 

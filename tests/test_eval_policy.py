@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from hexapod_mjx.controllers import config, residual
+from hexapod_mjx.controllers.residual import ResidualScales
 from hexapod_mjx.eval import sim2sim
 from hexapod_mjx.eval.walk import ResidualPolicy, Segment, initial_poses, policy_step, zero_policy
 from hexapod_mjx.runtime.policy import MlpPolicy, PolicyOp, apply_ops
@@ -49,7 +50,7 @@ def test_apply_ops_equals_the_runtime_policy_and_batches():
 
 def test_policy_step_numpy_equals_jax_and_builds_the_task_observation():
     rng = np.random.default_rng(2)
-    policy = ResidualPolicy(random_ops(3), foot_offset_scale=0.04, current_scale=1.0, residual_gain=0.6)
+    policy = ResidualPolicy(random_ops(3), ResidualScales(foot_offset=0.04, current=1.0, gain=0.6))
     joint, motor = rng.normal(size=18), rng.normal(size=18)
     gyro, roll_pitch = rng.normal(size=3), rng.normal(size=2) * 0.05
     memory = (
@@ -87,7 +88,7 @@ def test_zero_policy_walks_exactly_like_the_base_controller():
     """The evaluation runs the MJX controllers without a policy through the residual's program
     with `zero_policy` (to share its compilation): that walk must be the base's, bit for bit.
     Checked here on the C MuJoCo walk, which runs the same `policy_step`."""
-    policy = ResidualPolicy(random_ops(4), 0.04, 1.0)
+    policy = ResidualPolicy(random_ops(4), ResidualScales(0.04, 1.0))
     zero = zero_policy(policy)
     obs = np.random.default_rng(5).normal(size=(7, N_IN))
     assert np.count_nonzero(apply_ops(zero.ops, obs, np)) == 0

@@ -266,16 +266,16 @@ def test_push_scale_is_checked(env):
 
 
 def test_the_heldout_comparison_applies_the_actor_as_the_runtime_does():
-    """`residual_eval.deployed` (torch) gives the runtime's `residual.policy_action` (NumPy) of
-    the same outputs: clipped, times the gain, NaN kept."""
+    """`residual_compare.deployed` (torch) gives the runtime's `residual.sanitize_action` (NumPy,
+    ``deploy``) of the same outputs: clipped, times the gain, NaN kept."""
     from hexapod_mjx.controllers import residual
-    from hexapod_mjx.training import residual_eval
+    from hexapod_mjx.eval import residual_compare
 
     raw = torch.tensor([[-2.0, -0.5, 0.0, 0.25, 1.0, 3.0, float("nan"), float("inf")]], dtype=torch.float64)
-    actions = residual_eval.deployed(lambda obs: obs["state"], 0.5)(
+    actions = residual_compare.deployed(lambda obs: obs["state"], 0.5)(
         TensorDict({"state": raw}, batch_size=[1])
     )
-    expected, _ = residual.policy_action(raw.numpy(), 0.5)
+    expected = residual.sanitize_action(raw.numpy(), "deploy", 0.5).action
     np.testing.assert_array_equal(actions.numpy(), expected)
     assert expected[0, 0] == -0.5 and expected[0, 3] == 0.125 and np.isnan(expected[0, -2:]).all()
 
@@ -326,11 +326,11 @@ def test_the_comparison_command_names_what_a_run_lacks(tmp_path, capsys):
 def test_the_comparison_runs_an_exported_policy_as_onnxruntime_does():
     """``residual_eval --policy``'s actor (the exported operations in the runtime's float64
     NumPy) gives the shipped ONNX file's actions under onnxruntime on the same observations."""
+    from hexapod_mjx.eval import residual_compare
     from hexapod_mjx.runtime.policy import load_ops
-    from hexapod_mjx.training import residual_eval
 
     shipped = Path(__file__).parent.parent / "checkpoints" / "residual_policy"
-    actor = residual_eval.exported_actor(load_ops(shipped.with_suffix(".npz")))
+    actor = residual_compare.exported_actor(load_ops(shipped.with_suffix(".npz")))
     obs = np.random.default_rng(0).normal(size=(64, 118)).astype(np.float32)
     actions = actor(TensorDict({"state": torch.from_numpy(obs)}, batch_size=[64]))
     session = onnxruntime.InferenceSession(str(shipped.with_suffix(".onnx")))
@@ -362,14 +362,14 @@ def test_the_comparison_command_refuses_a_bad_exported_policy(tmp_path, capsys):
 
 
 def test_the_heldout_comparison_of_zero_actions_is_the_base_exactly(env):
-    """`residual_eval.compare` with an actor of zero actions: the "residual" rollouts are the base
+    """`residual_compare.compare` with an actor of zero actions: the "residual" rollouts are the base
     rollouts bit for bit (the same reset stream, the zero residual is the base controller), so
     every change is 0; all robots are scored after the settle, no episode times out, and the
     metrics are finite and physical."""
-    from hexapod_mjx.training import residual_eval
+    from hexapod_mjx.eval import residual_compare
 
     lines = []
-    out = residual_eval.compare(
+    out = residual_compare.compare(
         env, lambda obs: torch.zeros(env.num_envs, env.num_actions), seconds=1.2, log=lines.append
     )
     steps = int(round(1.2 / env.env.dt)) - int(round(1.0 / env.env.dt))

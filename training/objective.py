@@ -9,15 +9,17 @@ After ``settle_seconds`` the rollout accumulates, per robot:
 * ``tracking``: distance of the mean body velocity (forward, lateral) from the command, m/s
 * ``cost_of_transport``: `actuator.cost_of_transport` of the mean electrical power drawn
   (`actuator.power_drawn`: I (R I + k_e n phi') of the 18 motors, copper loss included, no
-  regeneration) and the forward speed above (taken as at least ``min_speed``, so a robot that
-  stands scores badly, not infinitely)
+  regeneration) and the speed of progress (`actuator.speed_of_progress`: the straight-line
+  distance over the scored time, as the evaluation measures it; taken as at least
+  ``min_speed``, so a robot that stands scores badly, not infinitely)
 * ``roll_rms``, ``pitch_rms``, ``tilt_max``: body attitude (true, from the simulator)
 * ``fallen``: the termination criterion of the environments (`envs.task.fallen`), or diverged
   physics. A fallen robot stops accumulating distance: falls cost speed too.
 
 ``loss = - w_speed speed + w_cot CoT + w_tilt (roll_rms + pitch_rms) + w_excess max(0, tilt_max -
 tilt_limit) + w_fall fallen + w_tracking tracking`` (minimized), mean over a candidate's robots.
-Everything is differentiable except the fall indicator. `rollout` scans over windows of
+Everything is differentiable except the fall indicator. `rollout_totals` runs the closed loop
+(`envs.closed_loop.closed_loop_rollout`) over windows of
 ``window_seconds``; with ``truncate`` the simulator and controller state is passed through
 ``stop_gradient`` between windows (truncated backpropagation through time), so a gradient only
 flows back one window, and every tick is rematerialized (`jax.checkpoint`) to bound memory.
@@ -34,6 +36,7 @@ from flax import struct
 
 from hexapod_mjx import actuator
 from hexapod_mjx.controllers import gait, walking
+from hexapod_mjx.envs import closed_loop
 from hexapod_mjx.envs import task as task_lib
 from hexapod_mjx.envs.randomize import RandomizationParams, random_pose, sample_variation
 from hexapod_mjx.params import Validated, param
@@ -109,6 +112,7 @@ class Totals:
 
     distance: jax.Array  # forward, body frame, m
     lateral: jax.Array  # m
+    displacement: jax.Array  # (2,) horizontal, world frame, m
     energy: jax.Array  # J
     tilt_sq: jax.Array  # (2,) sum of roll^2, pitch^2 over scored ticks
     tilt_max: jax.Array  # rad
@@ -150,7 +154,7 @@ def rollout_totals(
         phases=ctrl.gait.phase_offsets(jnp),
         duty_factor=jnp.asarray(ctrl.gait.duty_factor),
     )
-    cstate = cast_floats(walking.init_walking(ctrl, jnp), dtype)
+    cstate = cast_floats(walking.init_walking(ctrl, jnp), dtype)  # whatever x64 promotes
     window = max(1, int(round(config.window_seconds / dt)))
     ticks = int(round(config.seconds / dt))
     windows = -(-ticks // window)
@@ -158,15 +162,10 @@ def rollout_totals(
     standing = sim.params.pose.standing_height
     task = task_lib.TaskParams()
     act = sim.params.actuator
+    commands = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (window, *jnp.shape(x))), command)
 
-    @jax.checkpoint
-    def tick(carry, t):
-        state, cstate, acc = carry
-        r = state.readings
-        meas = walking.Measurements(r.joint_angle, r.motor_angle, r.gyro, r.roll_pitch)
-        cstate, current, _ = walking.walking_step(cstate, meas, command, ctrl, jnp)
-        cstate = cast_floats(cstate, dtype)  # the rollout's dtype, whatever x64 promotes
-        state = sim.step_one(state, current)
+    def fold(acc: Totals, tick: closed_loop.Tick):
+        t, state = tick.t, tick.state
         qpos, qvel = state.data.qpos, state.data.qvel
         rp = roll_pitch_from_quat(qpos[3:7])
         yaw = yaw_from_quat(qpos[3:7])
@@ -178,22 +177,25 @@ def rollout_totals(
         acc = Totals(
             distance=acc.distance + w * forward * dt,
             lateral=acc.lateral + w * lateral * dt,
+            displacement=acc.displacement + w * qvel[:2] * dt,
             energy=acc.energy + w * power * dt,
             tilt_sq=acc.tilt_sq + w * rp**2,
             tilt_max=jnp.maximum(acc.tilt_max, w * jnp.max(jnp.abs(rp))),
             fallen=acc.fallen | ((t >= settle) & fell),
             ticks=acc.ticks + (t >= settle).astype(dtype),
         )
-        return (state, cstate, acc), None
+        return acc, None
 
     def run_window(carry, start):
         state, cstate, acc = carry
         if truncate:
             state, cstate = jax.lax.stop_gradient((state, cstate))
-        carry, _ = jax.lax.scan(tick, (state, cstate, acc), start + jnp.arange(window))
-        return carry, None
+        (state, cstate, _, acc), _ = closed_loop.closed_loop_rollout(
+            sim, ctrl, state, cstate, commands, fold, acc, start=start, checkpoint=True
+        )
+        return (state, cstate, acc), None
 
-    acc0 = Totals(zero, zero, zero, jnp.zeros(2, dtype), zero, jnp.zeros((), bool), zero)
+    acc0 = Totals(zero, zero, jnp.zeros(2, dtype), zero, jnp.zeros(2, dtype), zero, jnp.zeros((), bool), zero)
     (_, _, acc), _ = jax.lax.scan(run_window, (state, cstate, acc0), jnp.arange(windows) * window)
     return acc, v_cmd
 
@@ -209,7 +211,11 @@ def components(totals: Totals, v_cmd: jax.Array, mass: float, config: RolloutCon
         "speed": speed,
         "tracking": jnp.sqrt((speed - v_cmd) ** 2 + lateral**2 + eps),
         "cost_of_transport": actuator.cost_of_transport(
-            totals.energy / duration, mass, speed, jnp, speed_floor=config.min_speed
+            totals.energy / duration,
+            mass,
+            actuator.speed_of_progress(totals.displacement, duration, jnp, eps),
+            jnp,
+            speed_floor=config.min_speed,
         ),
         "roll_rms": rms[..., 0],
         "pitch_rms": rms[..., 1],

@@ -63,7 +63,7 @@ def metadata(
     trainer: Trainer, onnx_path: Path, input_name: str, output_name: str, residual_gain: float = 1.0
 ) -> dict[str, Any]:
     """The policy's metadata document (see the module docstring); `residual_gain`: the share of
-    the residual a deployment applies (`residual.policy_action`)."""
+    the residual a deployment applies (`residual.sanitize_action`, ``deploy`` mode)."""
     task = task_params(trainer.cfg)
     base = trainer.base
     history = trainer.history[-1] if trainer.history else {}
@@ -118,7 +118,7 @@ def export_policy(
       ValueError: when the exported graph's actions differ from torch's by more than
         `EXPORT_TOLERANCE` (the export is then not trusted; the files stay for inspection).
     """
-    bundle.check_policy_scales(bundle.PolicyScales(0.0, 0.0, residual_gain), "export")
+    bundle.check_policy_scales(residual.ResidualScales(0.0, 0.0, residual_gain), "export")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if observations is None:

@@ -16,6 +16,15 @@ push curriculum (`PushCurriculum`), and runs `OnPolicyRunner.learn` in chunks of
 ``resume=True`` continues from the latest checkpoint with the same env state and RNG, so the
 continued run is the run that did not stop (tests/test_residual_train.py). `export_policy`
 writes the deployable artifact (`residual_export`).
+
+Over several processes (``hexapod --processes N train``, `hexapod_mjx.scaleout`) each process
+steps ``num_envs / N`` robots of its own (env and torch seeds ``seed * N + rank``) and rsl-rl's
+own multi-GPU mechanism trains one policy: the parameters broadcast from process 0 at the start,
+the gradients all-reduced every minibatch, over torch.distributed's gloo backend on CPU
+(`ProcessGroupRunner`). The curriculum counts the falls of all processes, the history rows hold
+means over all processes, every checkpoint first checks that the policy is bit for bit the same
+on every process (`scaleout.check_identical`), and process 0 alone writes the checkpoint (with
+every process's env state and torch RNG, so a run resumes with the same process count).
 """
 
 from __future__ import annotations
@@ -24,6 +33,7 @@ import contextlib
 import dataclasses
 import io
 import json
+import os
 import random
 import time
 from collections.abc import Callable
@@ -34,7 +44,7 @@ import numpy as np
 import torch
 from rsl_rl.runners import OnPolicyRunner
 
-from hexapod_mjx import provenance
+from hexapod_mjx import provenance, scaleout
 from hexapod_mjx.controllers import config as controller_config
 from hexapod_mjx.envs.hexapod_env import HexapodEnv
 from hexapod_mjx.envs.rsl_rl_env import RslRlVecEnv
@@ -59,11 +69,118 @@ def task_params(cfg: TrainConfig) -> TaskParams:
     )
 
 
-def make_env(cfg: TrainConfig, controller: controller_config.ControllerFile | None = None) -> RslRlVecEnv:
-    """The training batch: the residual task over `controller` (default: the tuned gait)."""
+def process_seed(cfg: TrainConfig) -> int:
+    """The env and torch seed of this process: ``seed * processes + rank`` (``seed`` alone)."""
+    where = scaleout.place()
+    return cfg.seed * where.world_size + where.rank
+
+
+def process_envs(cfg: TrainConfig) -> int:
+    """Robots this process steps: ``num_envs / processes``.
+
+    Raises:
+      ValueError: num_envs is not a multiple of the process count.
+    """
+    processes = scaleout.place().world_size
+    if cfg.num_envs % processes:
+        raise ValueError(
+            f"TrainConfig.num_envs = {cfg.num_envs}; allowed: a multiple of the {processes} processes"
+        )
+    return cfg.num_envs // processes
+
+
+def make_env(
+    cfg: TrainConfig, controller: controller_config.ControllerFile | None = None, num_envs: int | None = None
+) -> RslRlVecEnv:
+    """The training batch: the residual task over `controller` (default: the tuned gait); with
+    several processes this process's share of it (`process_envs`, `process_seed`). `num_envs`:
+    that many robots instead, seeded with ``cfg.seed`` (a benchmark's batch)."""
     base = controller or controller_config.default_controller()
     env = HexapodEnv(task_params(cfg), ctrl=base.controller)
-    return RslRlVecEnv(env, num_envs=cfg.num_envs, seed=cfg.seed)
+    if num_envs is not None:
+        return RslRlVecEnv(env, num_envs=num_envs, seed=cfg.seed)
+    return RslRlVecEnv(env, num_envs=process_envs(cfg), seed=process_seed(cfg))
+
+
+def _distributed() -> bool:
+    return torch.distributed.is_available() and torch.distributed.is_initialized()
+
+
+def sum_over_processes(*values: float) -> list[float]:
+    """Each value summed over the processes of the run (torch.distributed all-reduce; float64)."""
+    if not _distributed():
+        return list(values)
+    t = torch.tensor(values, dtype=torch.float64)
+    torch.distributed.all_reduce(t, op=torch.distributed.ReduceOp.SUM)
+    return t.tolist()
+
+
+def _gather_objects(value: Any) -> list[Any]:
+    """Every process's `value`, in rank order (torch.distributed all-gather)."""
+    every: list[Any] = [None] * torch.distributed.get_world_size()
+    torch.distributed.all_gather_object(every, value)
+    return every
+
+
+def _from_main(value: Any) -> Any:
+    """Process 0's `value` on every process (torch.distributed broadcast)."""
+    if not _distributed():
+        return value
+    box = [value]
+    torch.distributed.broadcast_object_list(box, src=0)
+    return box[0]
+
+
+_NO_WRITER = object()  # stands in for rsl-rl's writer in `ProcessGroupRunner._episodes_only`
+
+
+class ProcessGroupRunner(OnPolicyRunner):
+    """rsl-rl's `OnPolicyRunner` whose multi-process training also runs on CPU.
+
+    rsl-rl-lib 5.5.1's ``_configure_multi_gpu`` hard-codes the nccl backend and the device
+    ``cuda:LOCAL_RANK``; the rest of its mechanism (`PPO.broadcast_parameters`, the bucketed
+    gradient all-reduce, the KL all-reduce, logging on rank 0 only) is backend-agnostic. On CPU
+    the process group uses gloo, from torchrun's variables (`scaleout.Place`); on CUDA the
+    parent's method runs unchanged.
+    """
+
+    def __init__(self, env: Any, train_cfg: dict, log_dir: str | None = None, device: str = "cpu") -> None:
+        super().__init__(env, train_cfg, log_dir=log_dir, device=device)
+        if self.is_distributed and self.gpu_global_rank != 0:
+            self.logger.process_env_step = self._episodes_only
+
+    def _episodes_only(self, *args: Any, **kwargs: Any) -> None:
+        """rsl-rl's `Logger.process_env_step` on processes other than 0: rsl-rl keeps the
+        finished episodes' returns and lengths only where a writer exists (process 0); here they
+        are kept too (the history's means count every process's episodes), nothing is written."""
+        logger = self.logger
+        logger.writer = _NO_WRITER
+        try:
+            type(logger).process_env_step(logger, *args, **kwargs)
+        finally:
+            logger.writer = None
+            logger.ep_extras.clear()
+
+    def _configure_multi_gpu(self) -> None:
+        if str(self.device).startswith("cuda"):
+            super()._configure_multi_gpu()
+            return
+        where = scaleout.place()
+        self.gpu_world_size = where.world_size
+        self.is_distributed = where.world_size > 1
+        self.gpu_local_rank, self.gpu_global_rank = where.local_rank, where.rank
+        if not self.is_distributed:
+            self.cfg["multi_gpu"] = None
+            return
+        self.cfg["multi_gpu"] = {
+            "global_rank": where.rank,
+            "local_rank": where.local_rank,
+            "world_size": where.world_size,
+        }
+        if not torch.distributed.is_initialized():
+            torch.distributed.init_process_group(backend="gloo", rank=where.rank, world_size=where.world_size)
+        # one process per core: the machine's cores shared by its processes, not each using all
+        torch.set_num_threads(max(1, len(os.sched_getaffinity(0)) // where.local_world_size))
 
 
 class PushCurriculum:
@@ -111,8 +228,9 @@ class PushCurriculum:
         self.falls += float((fell & self._pushed).sum())
         self.steps += 1
         if self.steps == self.cfg.num_steps_per_env * self.cfg.curriculum_window:
-            minutes = max(1, int(self.pushed.sum())) * self.steps * self.env.env.dt / 60.0
-            self.fall_rate = self.falls / minutes
+            falls, pushed = sum_over_processes(self.falls, float(self.pushed.sum()))  # every process's
+            minutes = max(1.0, pushed) * self.steps * self.env.env.dt / 60.0
+            self.fall_rate = falls / minutes
             if self.fall_rate < self.cfg.promote_fall_rate:
                 self.level = min(1.0, self.level + self.cfg.curriculum_step)
             elif self.fall_rate > self.cfg.demote_fall_rate:
@@ -170,13 +288,13 @@ class Trainer:
             if base is None
             else str(base.metadata.get("name", "a given controller file"))
         )
-        seed_everything(cfg.seed)
+        seed_everything(process_seed(cfg))
         self.env = env if env is not None else make_env(cfg, self.base)
         if env is not None:
-            self.env.reset(cfg.seed)  # the curriculum sets its push scales
+            self.env.reset(process_seed(cfg))  # the curriculum sets its push scales
         self.curriculum = PushCurriculum(self.env, cfg)
         with _quiet():
-            self.runner = OnPolicyRunner(
+            self.runner = ProcessGroupRunner(
                 self.curriculum, rsl_rl_config(cfg), log_dir=str(self.run_dir / "tensorboard"), device="cpu"
             )
         self.history: list[dict[str, float]] = []
@@ -204,12 +322,16 @@ class Trainer:
         def log(**kw: Any) -> None:  # rsl-rl calls this once per iteration, after the update
             with _quiet():
                 original(**kw)
+            # the means over every process's finished episodes
+            rewards, lengths, episodes = sum_over_processes(
+                float(np.sum(logger.rewbuffer)), float(np.sum(logger.lenbuffer)), float(len(logger.rewbuffer))
+            )
             now = time.perf_counter()
             self.elapsed += now - clock[0]
             row = {
                 "iteration": self.iteration + 1,
-                "mean_reward": float(np.mean(logger.rewbuffer)) if logger.rewbuffer else float("nan"),
-                "mean_episode_length": float(np.mean(logger.lenbuffer)) if logger.lenbuffer else float("nan"),
+                "mean_reward": rewards / episodes if episodes else float("nan"),
+                "mean_episode_length": lengths / episodes if episodes else float("nan"),
                 "fall_rate_per_robot_min": self.curriculum.fall_rate,
                 "push_scale": self.curriculum.level,
                 "action_std": float(kw["action_std"].detach().mean()),
@@ -230,17 +352,34 @@ class Trainer:
             del logger.log
             _close_writer(self.runner)
         self.runner.current_learning_iteration = self.iteration
-        for extra in (self.run_dir / "tensorboard").glob("model_*.pt"):  # rsl-rl's own; see save()
-            extra.unlink()
+        if scaleout.is_main():  # rsl-rl saves its own model files where its writer is: process 0
+            for extra in (self.run_dir / "tensorboard").glob("model_*.pt"):  # see save()
+                extra.unlink()
+
+    def _process_states(self) -> list[dict[str, Any]] | None:
+        """Every process's env state and torch RNG, on process 0 (None elsewhere and alone)."""
+        if not _distributed():
+            return None
+        mine = {**self.env.get_state(), "torch_rng": torch.get_rng_state()}
+        states: list[Any] | None = [None] * scaleout.place().world_size if scaleout.is_main() else None
+        torch.distributed.gather_object(mine, states, dst=0)
+        return states
 
     def save(self) -> Path:
-        """Writes the checkpoint (see the module docstring) and removes the previous model file."""
-        self.run_dir.mkdir(parents=True, exist_ok=True)
+        """Writes the checkpoint (see the module docstring) and removes the previous model file;
+        with several processes process 0 writes it, with every process's env state."""
         model = self.run_dir / f"model_{self.iteration}.pt"
+        learned = {k: v.detach().cpu().numpy() for k, v in self.parameters().items()}
+        scaleout.check_identical(learned, f"the policy after iteration {self.iteration}", _gather_objects)
+        processes = self._process_states()
+        if not scaleout.is_main():
+            return model
+        self.run_dir.mkdir(parents=True, exist_ok=True)
         self.runner.save(str(model))
         torch.save(
             {
                 "iteration": self.iteration,
+                "processes": processes,
                 **self.env.get_state(),
                 "curriculum": self.curriculum.state_dict(),
                 "torch_rng": torch.get_rng_state(),
@@ -262,11 +401,14 @@ class Trainer:
     def restore(self) -> None:
         """Loads the latest checkpoint of ``run_dir`` (model, optimizer, env, curriculum, RNG)."""
         state = torch.load(self.run_dir / STATE, weights_only=False)
+        check_resume_processes(self.run_dir, state)
         model = self.run_dir / f"model_{state['iteration']}.pt"
         self.runner.load(str(model))
-        self.env.set_state(state)
+        processes = state.get("processes")
+        mine = processes[scaleout.place().rank] if processes else state
+        self.env.set_state(mine)
         self.curriculum.load_state_dict(state["curriculum"])
-        torch.set_rng_state(state["torch_rng"])
+        torch.set_rng_state(mine["torch_rng"])
         self.elapsed = float(state["elapsed"])
         self.wall_before = float(state["wall_s"])
         self.runner.logger.tot_timesteps = state["logger"]["tot_timesteps"]
@@ -281,6 +423,23 @@ class Trainer:
             **{f"actor.{k}": v for k, v in alg.actor.state_dict().items()},
             **{f"critic.{k}": v for k, v in alg.critic.state_dict().items()},
         }
+
+
+def check_resume_processes(run_dir: str | Path, state: dict[str, Any] | None = None) -> None:
+    """Refuses to resume the run in `run_dir` (its checkpoint `state`, read if not given) with a
+    process count other than its own (each process continues its own share of the batch).
+
+    Raises:
+      ValueError: naming the run's process count and this run's.
+    """
+    if state is None:
+        state = torch.load(Path(run_dir) / STATE, weights_only=False)
+    processes = state.get("processes")
+    stored, world = len(processes) if processes else 1, scaleout.place().world_size
+    if stored != world:
+        raise ValueError(
+            f"a run of {stored} process{'es' * (stored > 1)}; allowed: --processes {stored} (not {world})"
+        )
 
 
 def stored_config(run_dir: str | Path) -> TrainConfig:
@@ -332,7 +491,7 @@ def run(
     trainer = Trainer(cfg, run_dir, env)
     if resume:
         trainer.restore()
-    else:
+    elif scaleout.is_main():
         run_dir.mkdir(parents=True, exist_ok=True)
         meta = {
             "config": to_dict(cfg),
@@ -344,8 +503,13 @@ def run(
         done = trainer.iteration
         if cfg.max_iterations and done >= cfg.max_iterations:
             break
-        per_iteration = trainer.history[-1]["elapsed_s"] / done if done else 0.0
-        left = cfg.budget_minutes * 60.0 - trainer.wall_seconds
+        # process 0's clocks decide for every process, so all of them run the same iterations
+        per_iteration, left = _from_main(
+            (
+                trainer.history[-1]["elapsed_s"] / done if done else 0.0,
+                cfg.budget_minutes * 60.0 - trainer.wall_seconds,
+            )
+        )
         if left <= 0.5 * per_iteration:
             break
         chunk = cfg.save_interval - done % cfg.save_interval

@@ -14,11 +14,15 @@ is stopped and resumed from its checkpoint continues exactly as if it had not st
   rollout, truncated to ``RolloutConfig.window_seconds`` windows (`objective.rollout_totals`);
   a non-finite gradient skips the step (counted).
 
-Scale-out: the robot batch is sharded over every device in ``jax.devices()`` along one mesh axis
-(``robots``) with ``jax.sharding``; XLA partitions the vmapped rollout, so one device and many
-give the same numbers. Multi-host: call ``jax.distributed.initialize()`` on every host before
-`Tuner` is built; ``jax.devices()`` is then the global device list and the same code shards over
-all hosts (each host must run the same command with the same seed).
+Scale-out, in one process: the robot batch is sharded over the process's devices
+(``jax.local_devices()``) along one mesh axis (``robots``) with ``jax.sharding``; XLA partitions
+the vmapped rollout, so one device and many give the same numbers. Over several processes
+(`hexapod_mjx.scaleout`: ``hexapod --processes N tune``, or torchrun on several machines) a
+generation is three steps: every process asks the optimizer for the same candidates (same state,
+same key), rolls out its contiguous share of the candidates x robots (`scaleout.share`), and
+the per-robot terms are all-gathered, so every process tells the optimizer the same fitness and
+keeps the same state (compared bit for bit every generation, `scaleout.check_identical`).
+Process 0 alone writes the checkpoint; a resume reads it on process 0 and broadcasts it.
 """
 
 from __future__ import annotations
@@ -39,7 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from hexapod_mjx import provenance
+from hexapod_mjx import provenance, scaleout
 from hexapod_mjx.controllers import config as controller_config
 from hexapod_mjx.params import Validated, from_dict, param, to_dict
 from hexapod_mjx.sim import HexapodSim
@@ -116,7 +120,10 @@ class Tuner:
 
     Args:
       config: the run. space: the tuned parameters (default `TuningSpace()`).
-      devices: devices to shard the robots over (default all of ``jax.devices()``).
+      devices: this process's devices to shard its robots over (default ``jax.local_devices()``).
+
+    With several processes (`scaleout`) a generation runs as ask, the process's share of the
+    rollouts, all-gather, tell (module docstring); one process runs it as one jitted function.
     """
 
     def __init__(self, config: TuneConfig, space: TuningSpace | None = None, devices=None):
@@ -125,18 +132,29 @@ class Tuner:
         dtype = jnp.float64 if config.dtype == "float64" else jnp.float32
         self.sim = HexapodSim(self.space.base.robot, dtype)
         self.objective = Objective(self.sim, self.space, config.weights, config.rollout)
-        self.devices = list(devices or jax.devices())
+        self.devices = list(devices or jax.local_devices())
+        self.processes = jax.process_count()
         robots = robots_per_generation(config)
-        if robots % len(self.devices):
+        if self.processes > 1 and config.method == "grad" and config.grad_seeds % self.processes:
+            raise ValueError(
+                f"TuneConfig: grad_seeds = {config.grad_seeds} must be a multiple of the "
+                f"{self.processes} processes it is split over"
+            )
+        per_process = len(scaleout.share(robots)) if config.method != "grad" else robots // self.processes
+        if per_process % len(self.devices):
             what = "grad_seeds" if config.method == "grad" else "(population + 1) * seeds"
             raise ValueError(
-                f"TuneConfig: {what} = {robots} robots per generation must be a multiple of the "
-                f"{len(self.devices)} devices they are sharded over"
+                f"TuneConfig: {what} = {robots} robots per generation ({per_process} per process) "
+                f"must be a multiple of the {len(self.devices)} devices they are sharded over"
             )
         self.mesh = Mesh(np.array(self.devices), ("robots",))
         self.robot_sharding = NamedSharding(self.mesh, PartitionSpec("robots"))
         self.x0 = self.space.to_unconstrained(self.space.initial_values()).astype(dtype)
         self._generation = jax.jit(self._generation_fn)
+        self._ask = jax.jit(self._ask_fn)
+        self._tell = jax.jit(self._tell_fn)
+        self._share_terms = jax.jit(self._share_terms_fn, static_argnums=(0,))
+        self._grad_share = jax.jit(self._grad_share_fn)
 
     # --- optimizer ---------------------------------------------------------------------------
     @property
@@ -195,16 +213,27 @@ class Tuner:
             _, new_state = opt.adam_update(state, grad, self.adam_params)
             stats = dict(terms, best_candidate_loss=value, grad_norm=opt.global_norm(grad))
             return new_state, stats
+        everyone, noise, starts = self._ask_fn(state, generation)
+        result = self.objective.evaluate(everyone, starts, self.robot_sharding)
+        return self._tell_fn(state, everyone, noise, result)
+
+    def _ask_fn(self, state: Any, generation: jax.Array) -> tuple[jax.Array, Any, Any]:
+        """(the mean and the candidates (pop + 1, dim), ES noise or None, the robot starts)."""
+        c = self.config
+        key = jax.random.fold_in(jax.random.PRNGKey(c.seed), generation)
+        k_ask, k_env = jax.random.split(key)
         starts = self._starts(k_env, c.seeds)
         if c.method == "cmaes":
-            candidates = opt.cmaes_ask(state, k_ask, self.cma_params)
+            candidates, noise = opt.cmaes_ask(state, k_ask, self.cma_params), None
         else:
             candidates, noise = opt.es_ask(state, k_ask, self.es_params)
-        everyone = jnp.concatenate([self.solution(state)[None], candidates])
-        result = self.objective.evaluate(everyone, starts, self.robot_sharding)
+        return jnp.concatenate([self.solution(state)[None], candidates]), noise, starts
+
+    def _tell_fn(self, state: Any, everyone: jax.Array, noise: Any, result: dict) -> tuple[Any, dict]:
+        """The optimizer step from the candidates' mean terms `result` (`Objective.evaluate`)."""
         fitness = result["loss"][1:]
-        if c.method == "cmaes":
-            new_state = opt.cmaes_tell(state, candidates, fitness, self.cma_params)
+        if self.config.method == "cmaes":
+            new_state = opt.cmaes_tell(state, everyone[1:], fitness, self.cma_params)
         else:
             new_state = opt.es_tell(state, noise, fitness, self.es_params)
         stats = {k: v[0] for k, v in result.items() if k != "loss_per_robot"}
@@ -212,9 +241,63 @@ class Tuner:
         stats["sigma"] = new_state.sigma
         return new_state, stats
 
+    def _share_terms_fn(self, objective: Objective, u: jax.Array, starts: Any, rows: jax.Array) -> dict:
+        """`Objective.robot_terms` of the robots `rows` of the flat batch (u (robots, dim), starts
+        (robots)): this process's share."""
+        take = lambda x: jnp.take(x, rows, axis=0)  # noqa: E731
+        return objective.robot_terms(take(u), jax.tree_util.tree_map(take, starts))
+
+    def split_terms(self, objective: Objective, u: jax.Array, starts: Any) -> dict[str, np.ndarray]:
+        """`Objective.robot_terms` of a flat robot batch computed over all processes (each its
+        `scaleout.share`), gathered: the same per-robot terms on every process."""
+        robots = u.shape[0]
+        rows = jnp.asarray(scaleout.share(robots), jnp.int32)
+        return scaleout.gather_share(self._share_terms(objective, u, starts, rows), robots)
+
+    def _split_generation(self, state: Any, index: jax.Array) -> tuple[Any, dict]:
+        """One CMA-ES / ES generation over all processes (module docstring)."""
+        everyone, noise, starts = self._ask(state, index)
+        pop, seeds = everyone.shape[0], self.config.seeds
+        u = jnp.repeat(everyone, seeds, axis=0)
+        tiled = jax.tree_util.tree_map(lambda x: jnp.tile(x, (pop,) + (1,) * (x.ndim - 1)), starts)
+        terms = self.split_terms(self.objective, u, tiled)
+        # Objective.evaluate's reduction: robot p * seeds + s runs candidate p from start s.
+        per_robot = {k: v.reshape(pop, seeds) for k, v in terms.items()}
+        result = {k: jnp.asarray(v.mean(axis=1)) for k, v in per_robot.items()}
+        result["loss_per_robot"] = jnp.asarray(per_robot["loss"])
+        return self._tell(state, everyone, noise, result)
+
+    def _grad_share_fn(self, state: Any, generation: jax.Array, rank: jax.Array) -> tuple:
+        """This process's equal share of the gradient robots: (mean loss, mean terms, gradient)."""
+        key = jax.random.fold_in(jax.random.PRNGKey(self.config.seed), generation)
+        starts = self._starts(jax.random.split(key)[1], self.config.grad_seeds)
+        per = self.config.grad_seeds // self.processes
+        mine = jax.tree_util.tree_map(lambda x: jax.lax.dynamic_slice_in_dim(x, rank * per, per), starts)
+        (value, terms), grad = jax.value_and_grad(self.objective.mean_loss, has_aux=True)(state.x, mine, True)
+        return value, terms, grad
+
+    def _split_grad_step(self, state: Any, index: jax.Array) -> tuple[Any, dict]:
+        """One Adam step over all processes: the mean of the processes' equal shares."""
+        rank = jnp.asarray(scaleout.place().rank, jnp.int32)
+        shares = scaleout.allgather(
+            jax.tree_util.tree_map(lambda x: x[None], self._grad_share(state, index, rank))
+        )
+        value, terms, grad = jax.tree_util.tree_map(lambda x: jnp.asarray(x.mean(axis=0)), shares)
+        _, new_state = opt.adam_update(state, grad, self.adam_params)
+        return new_state, dict(terms, best_candidate_loss=value, grad_norm=opt.global_norm(grad))
+
     def generation(self, state: Any, index: int) -> tuple[Any, dict[str, float]]:
-        """Runs generation `index` from `state`: (new state, the solution's terms before the step)."""
-        new_state, stats = self._generation(state, jnp.asarray(index, jnp.int32))
+        """Runs generation `index` from `state`: (new state, the solution's terms before the step).
+
+        With several processes every process must call it with the same state and index; the
+        new state is the same on all of them (`scaleout.check_identical` in `run`)."""
+        index = jnp.asarray(index, jnp.int32)
+        if self.processes == 1:
+            new_state, stats = self._generation(state, index)
+        elif self.config.method == "grad":
+            new_state, stats = self._split_grad_step(state, index)
+        else:
+            new_state, stats = self._split_generation(state, index)
         return new_state, {k: float(v) for k, v in stats.items()}
 
     # --- evaluation on held-out robots ----------------------------------------------------------
@@ -231,7 +314,11 @@ class Tuner:
         starts = initial_states(self.sim, jax.random.PRNGKey(key), robots, rollout.randomize)
         pop = len(names)
         tiled = jax.tree_util.tree_map(lambda x: jnp.tile(x, (pop,) + (1,) * (x.ndim - 1)), starts)
-        terms = jax.jit(objective.robot_terms)(jnp.repeat(u, robots, axis=0), tiled)
+        u_all = jnp.repeat(u, robots, axis=0)
+        if self.processes == 1:
+            terms = jax.jit(objective.robot_terms)(u_all, tiled)
+        else:
+            terms = self.split_terms(objective, u_all, tiled)
         out = {}
         for i, name in enumerate(names):
             sel = {k: np.asarray(v).reshape(pop, robots)[i] for k, v in terms.items()}
@@ -259,6 +346,7 @@ def save_checkpoint(run_dir: Path, tuner: Tuner, state: Any, generation: int, el
         "generation": generation,
         "elapsed_seconds": elapsed,
         "devices": len(tuner.devices),
+        "processes": tuner.processes,
         "labels": tuner.space.labels(),
         **run_metadata(),
     }
@@ -331,8 +419,8 @@ def run(
     history: list[dict] = []
     elapsed_before = 0.0
     if resume:
-        config, meta, history, leaves = load_checkpoint(run_dir)
-    elif (run_dir / "meta.json").exists():
+        config, meta, history, leaves = scaleout.from_main(lambda: load_checkpoint(run_dir))
+    elif scaleout.from_main((run_dir / "meta.json").exists):
         raise ValueError(
             f"{run_dir} already holds a tuning run; continue it with --resume {run_dir} or choose "
             "another --run-dir"
@@ -346,14 +434,15 @@ def run(
         generation, elapsed_before = int(meta["generation"]), float(meta["elapsed_seconds"])
     else:
         state, generation = tuner.init_state(), 0
-    writer = _tensorboard(run_dir) if tensorboard else None
+    main = scaleout.is_main()  # process 0 writes the checkpoint, TensorBoard and progress
+    writer = _tensorboard(run_dir) if tensorboard and main else None
     budget = config.budget_minutes * 60.0
     robots = robots_per_generation(config)
     while True:
         elapsed = elapsed_before + time.perf_counter() - start
-        if config.generations and generation >= config.generations:
-            break
-        if elapsed >= budget:
+        # Process 0's clock decides for every process, so all of them run the same generations.
+        done = bool(config.generations) and generation >= config.generations or elapsed >= budget
+        if scaleout.broadcast(done):
             break
         state, stats = tuner.generation(state, generation)
         generation += 1
@@ -361,13 +450,15 @@ def run(
         record = {"generation": generation, "elapsed_seconds": elapsed, "evaluations": generation * robots}
         record.update(stats)
         history.append(record)
-        save_checkpoint(run_dir, tuner, state, generation, elapsed, history)
+        scaleout.check_identical(state, f"the optimizer state after generation {generation}")
+        if main:
+            save_checkpoint(run_dir, tuner, state, generation, elapsed, history)
         if writer is not None:
             for k, v in record.items():
                 if k != "generation" and math.isfinite(v):
                     writer.add_scalar(f"tune/{k}", v, generation)
             writer.flush()
-        if progress is not None:
+        if progress is not None and main:
             progress(record)
     if writer is not None:
         writer.close()

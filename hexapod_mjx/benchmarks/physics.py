@@ -29,9 +29,21 @@ Paths:
   whole batch and per robot; also per tick inside a jitted `lax.scan` of the ticks (no dispatch).
 * ``controller_numpy``: `walking_step(..., xp=np)` for one robot in float64 NumPy, one Python call
   per tick (state fed back), microseconds per tick.
+* ``env``: the training env's step (`env_steps_per_s`: `RslRlVecEnv.step` over the residual task,
+  what PPO's rollout calls) at the best MJX batch, one Python call per control step; physics
+  env-steps/s comparable with ``mjx``.
 
 `compile_s` is the first lower + compile of the batched MJX step, at the first batch size, with
 JAX's persistent compilation cache switched off for that measurement so it is a real compile.
+
+Scaling rows (`scaling_rows`), last, over the processes of the run (``hexapod --processes N
+bench``, `hexapod_mjx.scaleout`; the other processes wait without using CPU while process 0 runs
+everything above): the closed loop and the raw MJX step at ``closed_loop_batch`` robots, timed
+in turns, side by side in the same run: one process simulating the whole batch while the
+others wait, then every process simulating its 1/N share at once (wall clock from a barrier to
+a barrier, so the slowest process counts); ``closed_loop_scaling`` and ``mjx_scaling`` are
+all processes / one process. `mujoco.rollout` gives the CPU reference the same way with
+threads: one thread, then all `os.cpu_count()` threads (``native_rollout_scaling``).
 """
 
 from __future__ import annotations
@@ -55,6 +67,7 @@ from jax.experimental.compilation_cache import compilation_cache
 from mujoco import rollout as mj_rollout
 
 from hexapod_mjx import constants as C
+from hexapod_mjx import scaleout
 from hexapod_mjx.controllers import gait, walking
 from hexapod_mjx.eval.walk import Segment, closed_loop_scan, command_schedule
 from hexapod_mjx.mjx_import import mjx
@@ -69,6 +82,7 @@ DEFAULT_STEPS_PER_CALL = 100
 # Initial states per `mujoco.rollout` call, per thread: enough chunks to balance the threads.
 ROLLOUT_STATES_PER_THREAD = 32
 WALK_VX = 0.12  # m/s forward command of the controller paths
+SCALING_REPEATS = 3  # one-process / all-process pairs of the scaling rows, alternated
 
 
 def _as_float32(tree: Any) -> Any:
@@ -257,6 +271,142 @@ def _closed_loop_steps_per_s(
     }
 
 
+def env_steps_per_s(batch: int, seconds: float) -> dict[str, float]:
+    """Throughput of the training env's step: `RslRlVecEnv.step` over the residual task on the
+    tuned gait (`residual_train.make_env`: observations, rewards, randomization, pushes,
+    autoreset, the tensors to torch), zero residual actions, one Python call per control step
+    as rsl-rl's rollout makes them. Physics env-steps/s = batch * n_substeps * steps / time
+    (comparable with ``mjx_steps_per_s``), control steps/s = batch * steps / time."""
+    import torch
+
+    from hexapod_mjx.training import residual_train
+    from hexapod_mjx.training.residual_config import TrainConfig
+
+    env = residual_train.make_env(TrainConfig(), num_envs=batch)
+    actions = torch.zeros(batch, env.num_actions)
+    t0 = time.perf_counter()
+    env.step(actions)  # warm-up, includes the compile
+    first_call_s = time.perf_counter() - t0
+    calls, elapsed = _time_calls(lambda: env.step(actions), seconds)
+    if not np.all(np.isfinite(env.get_observations()["state"].numpy())):
+        raise FloatingPointError(f"the training env produced non-finite observations at batch {batch}")
+    control = calls * batch / elapsed
+    return {
+        "control_steps_per_s": control,
+        "physics_steps_per_s": control * env.env.sim.n_substeps,
+        "first_call_s": first_call_s,
+    }
+
+
+def _closed_loop_call(ctrl: walking.WalkingController, sim: HexapodSim, batch: int, ticks: int) -> Callable:
+    """A blocking call of the jitted closed loop (`closed_loop_scan`) at `batch`, compiled and warm."""
+    state, cstate, commands = _walking_inputs(ctrl, sim, batch, ticks)
+    run = jax.jit(lambda s, c, cmd: closed_loop_scan(sim, ctrl, s, c, cmd))
+    jax.block_until_ready(run(state, cstate, commands))
+    return lambda: jax.block_until_ready(run(state, cstate, commands))
+
+
+def _mjx_call(m: mujoco.MjModel, batch: int, horizon: int) -> Callable:
+    """A blocking call of the jitted, vmapped `horizon`-step MJX rollout at `batch`, warm."""
+    batched, home = _mjx_batched_step(m, horizon)
+    data = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (batch, *x.shape)), home)
+    jax.block_until_ready(batched(data))
+    return lambda: jax.block_until_ready(batched(data))
+
+
+def _one_and_all(
+    one: Callable | None, share: Callable, steps_one: float, steps_share: float, seconds: float, repeats: int
+) -> dict[str, Any]:
+    """Physics steps/s of `one` (process 0 alone, the whole batch, `steps_one` physics steps per
+    call) and of `share` (every process at once, its share: `steps_share` steps per call per
+    process), alternated `repeats` times."""
+    n = scaleout.place().world_size
+    rows_one, rows_all = [], []
+    for _ in range(repeats):
+        scaleout.barrier()
+        calls = 0
+        if scaleout.is_main():
+            calls, elapsed = _time_calls(one, seconds)
+            rows_one.append(steps_one * calls / elapsed)
+        if n == 1:
+            continue
+        calls = scaleout.broadcast(calls) * n  # about `seconds` long at perfect scaling
+        scaleout.barrier()
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            share()
+        scaleout.barrier()
+        rows_all.append(steps_share * n * calls / (time.perf_counter() - t0))
+    rows_all = rows_all or rows_one  # one process: all processes are the one process
+    if not scaleout.is_main():
+        return {}
+    return {
+        "one_process_steps_per_s": [round(v, 1) for v in rows_one],
+        "all_processes_steps_per_s": [round(v, 1) for v in rows_all],
+        "scaling": ratio(float(np.mean(rows_all)), float(np.mean(rows_one))),
+    }
+
+
+def scaling_rows(
+    params: HexapodParams,
+    batch: int,
+    seconds: float,
+    horizon: int,
+    repeats: int = SCALING_REPEATS,
+    log: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """The scaling rows (module docstring), called by every process of the run; the result on
+    process 0 ({} on the others).
+
+    Args:
+      params: the robot. batch: robots of the whole batch (split into equal shares, rounded up).
+      seconds: timing window of each one-process row. horizon: physics steps per MJX call.
+      repeats: one-process / all-process pairs. log: progress lines (process 0).
+    """
+    say = (log or (lambda _msg: None)) if scaleout.is_main() else (lambda _msg: None)
+    n = scaleout.place().world_size
+    share = -(-batch // n)
+    m = build_model(params)
+    ctrl = walking.WalkingController(robot=params)
+    sim = HexapodSim(params)
+    ticks = max(1, horizon // sim.n_substeps)
+    main = scaleout.is_main()
+    say(f"scaling: compiling the closed loop and MJX at batch {batch} and at {n} x {share}")
+    loop_one = _closed_loop_call(ctrl, sim, batch, ticks) if main else None
+    loop_share = _closed_loop_call(ctrl, sim, share, ticks) if n > 1 else loop_one
+    mjx_one = _mjx_call(m, batch, horizon) if main else None
+    mjx_share = _mjx_call(m, share, horizon) if n > 1 else mjx_one
+    per_robot = ticks * sim.n_substeps
+    say(f"scaling: closed loop, 1 process vs {n}, {repeats} times")
+    loop = _one_and_all(loop_one, loop_share, batch * per_robot, share * per_robot, seconds, repeats)
+    say(f"scaling: MJX step, 1 process vs {n}, {repeats} times")
+    raw = _one_and_all(mjx_one, mjx_share, batch * horizon, share * horizon, seconds, repeats)
+    if not main:
+        return {}
+    threads = os.cpu_count() or 1
+    say(f"scaling: mujoco.rollout, 1 thread vs {threads}")
+    native = [
+        native_rollout_steps_per_s(m, seconds, horizon, t, ROLLOUT_STATES_PER_THREAD * t)
+        for _ in range(repeats)
+        for t in (1, threads)
+    ]
+    one_thread, all_threads = native[0::2], native[1::2]
+    return {
+        "processes": n,
+        "batch": share * n,
+        "batch_per_process": share,
+        "repeats": repeats,
+        "closed_loop": loop,
+        "mjx": raw,
+        "native_rollout": {
+            "threads": threads,
+            "one_thread_steps_per_s": [round(v, 1) for v in one_thread],
+            "all_threads_steps_per_s": [round(v, 1) for v in all_threads],
+            "scaling": ratio(float(np.mean(all_threads)), float(np.mean(one_thread))),
+        },
+    }
+
+
 def _controller_tick_us_jax(
     ctrl: walking.WalkingController, sim: HexapodSim, batch: int, seconds: float, ticks: int
 ) -> dict[str, float]:
@@ -378,7 +528,11 @@ def run_benchmark(
       with `mjx_steps_per_s`), `mjx_closed_loop_control_steps_per_s`, `closed_loop_batch`,
       `closed_loop_to_physics_ratio` (closed loop / physics-only MJX at the same batch),
       `controller_tick_us_jax` (whole batch), `controller_tick_us_jax_per_robot`,
-      `controller_tick_us_jax_scan`, `controller_tick_us_numpy` (one robot), `peak_rss_mb`,
+      `controller_tick_us_jax_scan`, `controller_tick_us_numpy` (one robot), `env_steps_per_s`
+      (the training env's step, `env_steps_per_s`: physics env-steps/s, comparable with
+      `mjx_steps_per_s`), `env_control_steps_per_s`, `env_to_physics_ratio`, `processes`,
+      `closed_loop_scaling`, `mjx_scaling`, `native_rollout_scaling` and their rows in `scaling`
+      (`scaling_rows`; {} on the run's processes other than 0), `peak_rss_mb`,
       `machine`, `versions`, `date`, `model`, `settings` and a few diagnostics.
 
     Raises:
@@ -388,6 +542,10 @@ def run_benchmark(
     sizes = _check_arguments(batch_sizes, seconds, steps_per_call)
     say = log or (lambda _msg: None)
     params = params or HexapodParams()
+    if not scaleout.is_main():  # the other processes of the run take part in the scaling rows only
+        scaleout.barrier()
+        scaling_rows(params, scaleout.broadcast(None), seconds, int(steps_per_call))
+        return {}
     m = build_model(params)
     horizon = int(steps_per_call)
     nthread = os.cpu_count() or 1
@@ -444,6 +602,10 @@ def run_benchmark(
     tick_jax = _controller_tick_us_jax(ctrl, walk_sim, best_batch, seconds, ticks)
     say("walking controller alone, NumPy float64, one robot")
     tick_numpy = _controller_tick_us_numpy(ctrl, walk_sim, seconds, ticks)
+    say(f"training env step (rsl-rl VecEnv, residual task), batch {best_batch}")
+    env = env_steps_per_s(best_batch, seconds)
+    scaleout.barrier()  # the other processes join here
+    scaling = scaling_rows(params, scaleout.broadcast(best_batch), seconds, horizon, log=say)
 
     return {
         "native_steps_per_s": round(native, 1),
@@ -472,6 +634,15 @@ def run_benchmark(
         "controller_tick_us_jax_per_robot": round(tick_jax["call_us"] / best_batch, 3),
         "controller_tick_us_jax_scan": round(tick_jax["scan_us"], 2),
         "controller_tick_us_numpy": round(tick_numpy, 2),
+        "env_steps_per_s": round(env["physics_steps_per_s"], 1),
+        "env_control_steps_per_s": round(env["control_steps_per_s"], 1),
+        "env_to_physics_ratio": ratio(env["physics_steps_per_s"], mjx_best),
+        "env_first_call_s": round(env["first_call_s"], 2),
+        "processes": scaling["processes"],
+        "closed_loop_scaling": scaling["closed_loop"]["scaling"],
+        "mjx_scaling": scaling["mjx"]["scaling"],
+        "native_rollout_scaling": scaling["native_rollout"]["scaling"],
+        "scaling": scaling,
         "peak_rss_mb": round(_peak_rss_mb(), 1),
         "total_s": round(time.perf_counter() - t_start, 1),
         "date": started,  # start of the run, UTC

@@ -1,7 +1,7 @@
 """Benchmarks of the runtime (they print JSON; not tests): tick compute time and sim-to-sim walking.
 
     hexapod bench-runtime tick [--seconds S] [--backends numpy,xla,native] [--cpu N]
-        [--hardware mujoco,udp] [--priority P] [--spin-us US,...] [--policy FILE.onnx]
+        [--hardware mujoco,udp,ethercat] [--priority P] [--spin-us US,...] [--policy FILE.onnx]
         [--native-update compiled,python] [--json FILE]
     hexapod bench-runtime sim2sim [--seeds 10] [--seconds 10] [--json FILE]
 
@@ -17,7 +17,12 @@ generated ``hexapod_update`` and as the Python update around ``hexapod_tick``); 
 the process, every thread, to CPU N first (as ``hexapod run --realtime`` does). ``--hardware udp``
 runs the same against ``hexapod hw-sim`` in another process, pinned to another CPU: the robot
 across a process boundary, as in deployment, where the physics no longer runs on the control core
-between ticks. ``--priority P`` runs each loop under SCHED_FIFO at P (the rest of the benchmark
+between ticks; ``--hardware ethercat`` runs it through SOEM (the `ethercat` backend) against
+``hexapod ecat-sim`` on the far end of a veth pair in a network namespace the benchmark makes
+(`ecat_segment`, needs root), the sim pinned likewise. Each run reports ``exchange_us_*``: the
+walking ticks' `Hardware.read` + `Hardware.write` (free-running, where each read waits for the
+answer: the frame's round trip with the simulator's step; paced: what the bus costs the loop).
+``--priority P`` runs each loop under SCHED_FIFO at P (the rest of the benchmark
 stays on the normal scheduler). With the xla backend the process runs JAX's CPU computations on
 the calling thread (`xla_tick.prefer_inline_execution`, as ``hexapod run`` does). After each
 native run (normal scheduler), the generated tick alone is timed again on one fixed snapshot of
@@ -42,16 +47,20 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from hexapod_mjx import provenance
+from hexapod_mjx.controllers import residual
 from hexapod_mjx.export.bundle import export_bundle
 from hexapod_mjx.runtime import bundle as B
 from hexapod_mjx.runtime.bringup import Stage
 from hexapod_mjx.runtime.controller import TICK_BACKENDS, RuntimeController
+from hexapod_mjx.runtime.hardware import Hardware, SensorBuffer
 from hexapod_mjx.runtime.loop import percentile_us, pin_process, run_loop, summary, wait_until
 from hexapod_mjx.runtime.mujoco_backend import MujocoHardware
 from hexapod_mjx.runtime.udp_backend import UdpHardware
@@ -101,8 +110,6 @@ def random_policy_onnx(path: Path, hidden: tuple[int, ...] = (256, 128), seed: i
     baked in, then Linear + ELU layers, 118 -> 36) with random weights, the normalizer's mean and
     std random too, and a small output layer, written as ONNX (needs torch; export side only)."""
     import torch
-
-    from hexapod_mjx.controllers import residual
 
     class Normalizer(torch.nn.Module):
         def __init__(self, mean: torch.Tensor, std: torch.Tensor, eps: float = 1e-2) -> None:
@@ -155,6 +162,90 @@ def _hw_sim(bundle_path: Path | None, cpu: int | None = None, seed: int = 0) -> 
     return server, int(line.rsplit(":", 1)[1])
 
 
+@contextmanager
+def ecat_segment(bundle_path: Path | None, cpu: int | None = None, seed: int = 0) -> Iterator[str]:
+    """``hexapod ecat-sim`` on the far end of a veth pair made for it, in a network namespace of its
+    own (pinned to `cpu` if given); the near end's interface name. Both are removed at the end.
+    Needs root (or CAP_NET_ADMIN and CAP_NET_RAW) and iproute2.
+
+    Raises:
+      RuntimeError: naming the step that failed.
+    """
+    tag = f"{os.getpid() % 100000}"
+    ns, master, slave = f"hxb{tag}", f"hxbm{tag}", f"hxbs{tag}"
+
+    def ip(*argv: str) -> None:
+        done = subprocess.run(["ip", *argv], capture_output=True, text=True, timeout=30)
+        if done.returncode:
+            raise RuntimeError(f"ip {' '.join(argv)}: {done.stderr.strip()} (needs root and iproute2)")
+
+    def pin() -> None:  # in the child, before it starts
+        if cpu is not None:
+            os.sched_setaffinity(0, {cpu})
+
+    server = None
+    ip("netns", "add", ns)
+    try:
+        ip("link", "add", master, "type", "veth", "peer", "name", slave)
+        ip("link", "set", slave, "netns", ns)
+        ip("link", "set", master, "up")
+        ip("-n", ns, "link", "set", slave, "up")
+        cmd = ["ip", "netns", "exec", ns, sys.executable, "-m", "hexapod_mjx.cli", "ecat-sim"]
+        cmd += ["--ifname", slave, "--seed", str(seed), "--idle-timeout", "5"]
+        if bundle_path is not None:
+            cmd += ["--bundle", str(bundle_path)]
+        server = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, preexec_fn=pin)
+        line = server.stdout.readline()
+        if "ecat-sim on" not in line:
+            raise RuntimeError(f"hexapod ecat-sim did not start: {line!r}")
+        yield master
+    finally:
+        if server is not None:
+            server.kill()
+            server.wait()
+        subprocess.run(["ip", "netns", "del", ns], capture_output=True, timeout=30)
+        subprocess.run(["ip", "link", "del", master], capture_output=True, timeout=30)
+
+
+class _TimedHardware(Hardware):
+    """A backend whose `read` and `write` are timed (`read_ns`, `write_ns`, one per tick)."""
+
+    def __init__(self, inner: Hardware, ticks: int) -> None:
+        self.inner, self.name = inner, inner.name
+        self.read_ns, self.write_ns = np.zeros(ticks, np.int64), np.zeros(ticks, np.int64)
+        self.reads = self.writes = 0
+
+    def open(self) -> None:
+        self.inner.open()
+
+    def read(self, out: SensorBuffer) -> bool:
+        t0 = time.monotonic_ns()
+        try:
+            return self.inner.read(out)
+        finally:
+            if self.reads < len(self.read_ns):
+                self.read_ns[self.reads] = time.monotonic_ns() - t0
+            self.reads += 1
+
+    def write(self, current: np.ndarray) -> None:
+        t0 = time.monotonic_ns()
+        try:
+            self.inner.write(current)
+        finally:
+            if self.writes < len(self.write_ns):
+                self.write_ns[self.writes] = time.monotonic_ns() - t0
+            self.writes += 1
+
+    def enable(self) -> None:
+        self.inner.enable()
+
+    def disable(self) -> None:
+        self.inner.disable()
+
+    def close(self) -> None:
+        self.inner.close()
+
+
 def _fixed_tick_times(
     controller: RuntimeController, ticks: int, paced: bool, spin_us: float
 ) -> dict[str, float]:
@@ -201,16 +292,25 @@ def _tick_times(
     controller = RuntimeController(bundle, tick_backend=tick_backend)
     startup = time.perf_counter() - started
     server = None
+    segment = ExitStack()
+    ticks = int(round(seconds / controller.dt))
     if hardware_name == "udp":
         server, port = _hw_sim(bundle.path, sim_cpu)
         hardware = UdpHardware("127.0.0.1", port, receive_timeout=0.5)
+    elif hardware_name == "ethercat":
+        from hexapod_mjx.runtime.ethercat_backend import EthercatHardware
+
+        ifname = segment.enter_context(ecat_segment(bundle.path, sim_cpu))
+        hardware = EthercatHardware(
+            ifname, expected_sha256=bundle.interface["ethercat"]["sha256"], receive_timeout=0.5
+        )
     else:
         hardware = MujocoHardware(controller.robot, seed=0)
+    hardware = _TimedHardware(hardware, ticks)
     try:
         hardware.open()
         if priority is not None:  # this thread only, for the loop only
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        ticks = int(round(seconds / controller.dt))
         result = run_loop(
             hardware,
             controller,
@@ -226,8 +326,14 @@ def _tick_times(
         if server is not None:
             server.kill()
             server.wait()
+        segment.close()
     walk = result.stages[: result.ticks] == Stage.WALK
     compute = result.compute_ns[: result.ticks][walk]
+    # the exchange with the hardware per walking tick: `read` (receive, decode) + `write` (encode,
+    # send); free-running (lockstep: `read` waits for the answer) it is the frame's round trip
+    # with the simulator's step, paced the answer is in by the next tick and it is the bus's cost
+    # to the loop
+    exchange = (hardware.read_ns[: result.ticks] + hardware.write_ns[: result.ticks])[walk]
     out = summary(result, controller, paced)
     fixed = {}
     if tick_backend == "native" and priority is None and walk.any():
@@ -244,6 +350,8 @@ def _tick_times(
         "tick_compute_us_p50": percentile_us(compute, 50),
         "tick_compute_us_p99": percentile_us(compute, 99),
         "tick_compute_us_max": float(compute.max() / 1e3) if len(compute) else float("nan"),
+        "exchange_us_p50": percentile_us(exchange, 50),
+        "exchange_us_p99": percentile_us(exchange, 99),
         "overruns": out["overruns"],
         "faults": out["faults"],
         **fixed,
@@ -297,7 +405,7 @@ def tick_benchmark(
     with tempfile.TemporaryDirectory() as tmp:
         if policy is None:
             onnx = random_policy_onnx(Path(tmp) / "policy.onnx")
-            scales = B.PolicyScales(0.02, 0.3)
+            scales = residual.ResidualScales(0.02, 0.3)
         else:
             trained = training_metadata(str(policy))
             if trained is None:

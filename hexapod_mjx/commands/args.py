@@ -15,6 +15,8 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
+from hexapod_mjx import scaleout
+
 
 def batch_sizes_arg(text: str) -> tuple[int, ...]:
     """Parses ``"1,64,256"`` into (1, 64, 256); argparse reports errors under the option name."""
@@ -110,8 +112,10 @@ def choices_list_arg(allowed: tuple[str, ...]) -> Callable[[str], tuple[str, ...
 
 
 def refuse(command: str, message: Any) -> int:
-    """Reports a refused input of ``hexapod COMMAND`` in one line on stderr; returns exit status 2."""
-    print(f"hexapod {command}: {message}", file=sys.stderr)
+    """Reports a refused input of ``hexapod COMMAND`` in one line on stderr; returns exit status 2.
+    In a run of several processes (`scaleout`) every process refuses and process 0 reports."""
+    if scaleout.is_main():
+        print(f"hexapod {command}: {message}", file=sys.stderr)
     return 2
 
 

@@ -2,6 +2,7 @@
 (`hexapod_mjx.benchmarks.physics`).
 
     hexapod bench [--json FILE] [--batch-sizes 1,64,256,1024] [--seconds S] [--solver newton|cg]
+    hexapod --processes 2 bench    (the scaling rows: 1 process and 2, side by side)
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import contextlib
 import sys
 from typing import Any
 
+from hexapod_mjx import scaleout
 from hexapod_mjx.commands.args import batch_sizes_arg, positive_float_arg, write_json_result
 from hexapod_mjx.params import HexapodParams
 
@@ -62,5 +64,6 @@ def run(args: argparse.Namespace) -> int:
             log=lambda msg: print(f"[bench] {msg}", file=sys.stderr, flush=True),
             **options,
         )
-    write_json_result(results, args.json)
+    if scaleout.is_main():  # the run's other processes return no results
+        write_json_result(results, args.json)
     return 0

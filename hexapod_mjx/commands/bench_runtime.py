@@ -2,7 +2,7 @@
 tick compute time, and sim-to-sim walking of the runtime against MJX.
 
     hexapod bench-runtime tick [--seconds S] [--backends numpy,xla,native] [--cpu N]
-        [--hardware mujoco,udp] [--priority P] [--spin-us US,...] [--policy FILE.onnx]
+        [--hardware mujoco,udp,ethercat] [--priority P] [--spin-us US,...] [--policy FILE.onnx]
         [--native-update compiled,python] [--json FILE]
     hexapod bench-runtime sim2sim [--seeds 10] [--seconds 12] [--json FILE]
 """
@@ -64,11 +64,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--hardware",
-        type=choices_list_arg(("mujoco", "udp")),
+        type=choices_list_arg(("mujoco", "udp", "ethercat")),
         default=("mujoco",),
         metavar="H,...",
         help="tick: hardware backends, comma-separated (mujoco: in-process; udp: hexapod hw-sim in "
-        "another process, on another CPU than --cpu)",
+        "another process, on another CPU than --cpu; ethercat: SOEM against hexapod ecat-sim over a "
+        "veth pair the benchmark makes, needs root)",
     )
     parser.add_argument(
         "--spin-us",

@@ -1,5 +1,5 @@
 """``hexapod residual-eval``: the held-out comparison of a residual policy with its base alone
-(`hexapod_mjx.training.residual_eval.compare`), for a checkpointed ``hexapod train`` run or an
+(`hexapod_mjx.eval.residual_compare.compare`), for a checkpointed ``hexapod train`` run or an
 exported policy, at a residual gain and on a reset stream of one's choice, writing into neither.
 
     hexapod residual-eval RUN_DIR [--residual-gain G] [--seed S] [--seconds S] [--json FILE]
@@ -70,8 +70,8 @@ def run(args: argparse.Namespace) -> int:
 def _command_results(args: Any) -> dict[str, Any] | int:
     """The comparison `run` asked for, or the exit status 2 of a refused input (said on stderr)."""
     from hexapod_mjx.envs.rsl_rl_env import RslRlVecEnv
+    from hexapod_mjx.eval.residual_compare import HELDOUT_SEED, compare, exported_actor
     from hexapod_mjx.training import residual_train
-    from hexapod_mjx.training.residual_eval import HELDOUT_SEED, compare, exported_actor
 
     if args.seed is None:
         args.seed = HELDOUT_SEED
@@ -95,7 +95,7 @@ def _command_results(args: Any) -> dict[str, Any] | int:
         except (ValueError, KeyError) as e:
             print(f"hexapod residual-eval: {args.policy}: {e}", file=sys.stderr)
             return 2
-        gain = policy.residual_gain if args.residual_gain is None else args.residual_gain
+        gain = policy.scales.gain if args.residual_gain is None else args.residual_gain
         robots = args.robots or int(doc.get("training", {}).get("config", {}).get("num_envs", 256))
         described = {"policy": str(args.policy), "robots": robots}
         env = RslRlVecEnv(HexapodEnv(task, ctrl=base.controller), num_envs=robots)

@@ -1,12 +1,17 @@
-"""``hexapod run``: a bundle in the NumPy runtime on mujoco, udp or replay hardware.
+"""``hexapod run``: a bundle in the NumPy runtime on mujoco, udp, ethercat or replay hardware.
 
-    hexapod run --bundle DIR --hardware mujoco|udp|replay [--seconds T] [--log FILE] [--json FILE]
-        [--tick-backend numpy|xla|native] [--realtime] [--spin-us US]
+    hexapod run --bundle DIR --hardware mujoco|udp|ethercat|replay [--seconds T] [--log FILE]
+        [--json FILE] [--ifname IF] [--tick-backend numpy|xla|native] [--realtime] [--spin-us US]
 
 Prints a live status line to stderr and the summary JSON to stdout; its exit status is 0 for a
 run without faults, 2 for a refused bundle, log or hardware, 3 when the supervisor stopped it
 (the summary names the cause). It imports the runtime only (no JAX or torch) unless
 ``--tick-backend xla`` asks for JAX.
+
+Without ``--tick-backend`` the walking tick is the bundle's generated C (``native``), compiled
+at startup; where that is not possible (a bundle without tick.c, no C compiler, a compiler
+error) it runs the NumPy tick and warns with the reason. A replay runs the tick backend that
+recorded its log (the log's header names it; NumPy for a log without one).
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ from hexapod_mjx.commands.args import nonnegative_float_arg, refuse, write_json_
 from hexapod_mjx.commands.args import positive_float_arg as _positive
 
 DEFAULT_PORT = 9870
-HARDWARE = ("mujoco", "udp", "replay")
+HARDWARE = ("mujoco", "udp", "ethercat", "replay")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -36,6 +41,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--port", type=int, default=DEFAULT_PORT, help="udp: its port")
     parser.add_argument(
         "--udp-timeout", type=_positive, default=None, metavar="S", help="udp: wait per sensor frame"
+    )
+    parser.add_argument("--ifname", metavar="IF", help="ethercat: the network interface of the segment")
+    parser.add_argument(
+        "--ecat-timeout", type=_positive, default=None, metavar="S", help="ethercat: wait per returning frame"
     )
     parser.add_argument("--replay", metavar="LOG", help="replay: the tick log to play back")
     parser.add_argument("--log", metavar="FILE", help="write the per-tick binary log (and FILE.events.jsonl)")
@@ -62,13 +71,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--tick-backend",
         choices=TICK_BACKENDS,
-        default="numpy",
+        default=None,
         help="the walking tick in NumPy, compiled by XLA at startup (needs JAX; see export.xla_tick), "
-        "or the bundle's generated C compiled at startup (needs a C compiler; see runtime.native_tick)",
+        "or the bundle's generated C compiled at startup (needs a C compiler; see runtime.native_tick); "
+        "default: native, else numpy with a warning naming why (replay: the recorded log's)",
     )
 
 
-def _hardware(args: argparse.Namespace, robot: Any, dt: float):
+def _hardware(args: argparse.Namespace, robot: Any, dt: float, bundle_interface: Any = None):
     if args.hardware == "mujoco":
         from hexapod_mjx.runtime.mujoco_backend import MujocoHardware
 
@@ -78,11 +88,38 @@ def _hardware(args: argparse.Namespace, robot: Any, dt: float):
 
         timeout = args.udp_timeout or (dt if args.free_run else 0.5 * dt)
         return UdpHardware(args.host, args.port, receive_timeout=timeout)
+    if args.hardware == "ethercat":
+        if not args.ifname:
+            raise ValueError("--hardware ethercat needs --ifname IF (the network interface of the segment)")
+        from hexapod_mjx.runtime.ethercat_backend import EthercatHardware
+
+        timeout = args.ecat_timeout or (dt if args.free_run else 0.75 * dt)
+        expected = (bundle_interface or {}).get("ethercat", {}).get("sha256")
+        return EthercatHardware(args.ifname, expected_sha256=expected, receive_timeout=timeout)
     if not args.replay:
         raise ValueError("--hardware replay needs --replay LOG")
     from hexapod_mjx.runtime.replay_backend import ReplayHardware
 
     return ReplayHardware(args.replay)
+
+
+def _controller(bundle: Any, tick_backend: str | None, recorded: str | None) -> tuple[Any, str | None]:
+    """The runtime controller of `tick_backend`; by default (None) the one that recorded a replayed
+    log (`recorded`), else the native tick, falling back to NumPy: (controller, the warning)."""
+    from hexapod_mjx.runtime.controller import RuntimeController
+
+    backend = tick_backend or recorded
+    if backend == "xla":
+        from hexapod_mjx.export import xla_tick
+
+        xla_tick.prefer_inline_execution()  # before the controller starts JAX
+    if backend is not None:
+        return RuntimeController(bundle, tick_backend=backend), None
+    try:
+        return RuntimeController(bundle, tick_backend="native"), None
+    except (ValueError, RuntimeError, OSError) as e:
+        warning = f"the native tick is not available ({e}); running the NumPy tick"
+        return RuntimeController(bundle, tick_backend="numpy"), warning
 
 
 def _report_event(event: Any) -> None:
@@ -129,7 +166,6 @@ def run(args: argparse.Namespace) -> int:
     """Loads the bundle, runs the loop, prints the summary (exit 0; 2 refused; 3 safety stop)."""
     from hexapod_mjx.runtime import bundle as bundle_module
     from hexapod_mjx.runtime import loop
-    from hexapod_mjx.runtime.controller import RuntimeController
     from hexapod_mjx.runtime.hardware import HardwareError
     from hexapod_mjx.runtime.safety import Fault
     from hexapod_mjx.runtime.tick_log import TickLog
@@ -139,14 +175,18 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"hexapod run: refusing to run: {e}", file=sys.stderr)
         return 2
-    if args.tick_backend == "xla":
-        from hexapod_mjx.export import xla_tick
-
-        xla_tick.prefer_inline_execution()  # before the controller starts JAX
-    controller = RuntimeController(bundle, tick_backend=args.tick_backend)
+    hardware = None
+    if args.hardware == "replay":  # first: its log names the tick backend that recorded it
+        try:
+            hardware = _hardware(args, None, 0.0)
+        except (ValueError, OSError) as e:  # a replay log that is missing or not one
+            return refuse("run", e)
+    recorded = hardware.header.get("tick_backend", "numpy") if hardware is not None else None
     try:
-        hardware = _hardware(args, controller.robot, controller.dt)
-    except (ValueError, OSError) as e:  # a replay log that is missing or not one
+        controller, fallback = _controller(bundle, args.tick_backend, recorded)
+        if hardware is None:
+            hardware = _hardware(args, controller.robot, controller.dt, bundle.interface)
+    except (ValueError, RuntimeError, OSError, ImportError) as e:  # a tick backend or hardware not to be had
         return refuse("run", e)
     ticks = len(hardware.records) if args.hardware == "replay" else int(round(args.seconds / controller.dt))
     paced = not args.free_run
@@ -155,9 +195,16 @@ def run(args: argparse.Namespace) -> int:
     except HardwareError as e:
         print(f"hexapod run: {e}", file=sys.stderr)
         return 2
+    if fallback:
+        print(f"hexapod run: warning: {fallback}", file=sys.stderr)
     _request_realtime(args, paced)
     manifest_hash = bundle_module.sha256(bundle.path / bundle_module.MANIFEST)
-    header = {"backend": hardware.name, "control_dt": controller.dt, "bundle_manifest_sha256": manifest_hash}
+    header = {
+        "backend": hardware.name,
+        "tick_backend": controller.tick_backend,
+        "control_dt": controller.dt,
+        "bundle_manifest_sha256": manifest_hash,
+    }
     log = TickLog(args.log, header) if args.log else None
     estop: list[str] = []
 
@@ -184,9 +231,10 @@ def run(args: argparse.Namespace) -> int:
         if log is not None:
             log.close()
     out = {**loop.summary(result, controller, paced), "hardware": hardware.name}
-    for counter in ("received", "lost", "corrupted"):
+    out["tick_backend"] = controller.tick_backend
+    for counter in ("received", "lost", "corrupted", "stale"):
         if hasattr(hardware, counter):
-            out[f"udp_{counter}"] = getattr(hardware, counter)
+            out[f"{hardware.name}_{counter}"] = getattr(hardware, counter)
     if not args.quiet:
         print(file=sys.stderr)
     write_json_result(out, args.json)

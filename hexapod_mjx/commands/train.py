@@ -8,7 +8,7 @@ held-out comparison against the base alone.
 
 At the end the policy is exported (``<run-dir>/export``: policy.onnx, policy.json,
 recorded_observations.npz; `residual_export`) and compared with the base controller on
-held-out robots (`residual_eval.compare`); the JSON summary goes to stdout and to
+held-out robots (`eval.residual_compare.compare`); the JSON summary goes to stdout and to
 ``<run-dir>/summary.json``. JAX's persistent compilation cache (``--jax-cache``, `startup`) makes a
 second run skip most of the 1-2 minute compilation.
 """
@@ -23,7 +23,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from hexapod_mjx.commands.args import positive_float_arg, unit_fraction_arg
+from hexapod_mjx import scaleout
+from hexapod_mjx.commands.args import positive_float_arg, refuse, unit_fraction_arg
 
 DEFAULT_ROOT = Path("checkpoints")
 
@@ -138,20 +139,17 @@ def progress_line(row: dict[str, float], budget_s: float) -> str:
 def run(args: argparse.Namespace) -> int:
     """Runs ``hexapod train``; prints the JSON summary to stdout."""
     with contextlib.redirect_stdout(sys.stderr):
-        from hexapod_mjx.training import residual_eval, residual_export, residual_train
+        from hexapod_mjx.eval import residual_compare
+        from hexapod_mjx.training import residual_export, residual_train
 
         try:
             config = config_from_args(args)
+            residual_train.process_envs(config)  # num_envs splits over the run's processes
         except ValueError as e:
-            print(f"hexapod train: {e}", file=sys.stderr)
-            return 2
+            return refuse("train", e)
         run_dir = Path(args.resume or args.run_dir or DEFAULT_ROOT / f"residual-s{config.seed}")
         if not args.resume and (run_dir / residual_train.META).exists():
-            print(
-                f"hexapod train: {run_dir} already holds a run; --resume it or pick --run-dir",
-                file=sys.stderr,
-            )
-            return 2
+            return refuse("train", f"{run_dir} already holds a run; --resume it or pick --run-dir")
         budget_s = config.budget_minutes * 60.0
 
         def progress(row: dict[str, float]) -> None:
@@ -160,11 +158,17 @@ def run(args: argparse.Namespace) -> int:
         if args.resume:
             try:
                 residual_train.stored_config(run_dir)
+                residual_train.check_resume_processes(run_dir)
             except (OSError, ValueError) as e:  # no run there, or one this version cannot resume
-                print(f"hexapod train: --resume {run_dir}: {e}", file=sys.stderr)
-                return 2
-        print(f"[train] {run_dir}: building the env and compiling ...", file=sys.stderr, flush=True)
-        trainer = residual_train.run(config, run_dir, resume=bool(args.resume), progress=progress)
+                return refuse("train", f"--resume {run_dir}: {e}")
+        main = scaleout.is_main()  # process 0 reports, exports and compares; the others only train
+        if main:
+            print(f"[train] {run_dir}: building the env and compiling ...", file=sys.stderr, flush=True)
+        trainer = residual_train.run(
+            config, run_dir, resume=bool(args.resume), progress=progress if main else None
+        )
+        if not main:
+            return 0
         onnx = residual_export.export_policy(trainer, run_dir / "export", residual_gain=args.residual_gain)
         if trainer.history:
             from hexapod_mjx.eval.plots import plot_learning_curve
@@ -181,7 +185,7 @@ def run(args: argparse.Namespace) -> int:
         if not args.no_eval:
             print("[train] held-out comparison with the base controller ...", file=sys.stderr, flush=True)
             actor = trainer.runner.alg.actor.eval()
-            summary["heldout"] = residual_eval.compare(
+            summary["heldout"] = residual_compare.compare(
                 trainer.env,
                 actor,
                 args.eval_seconds,

@@ -19,6 +19,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from hexapod_mjx import scaleout
 from hexapod_mjx.commands.args import positive_float_arg, refuse, write_json_result
 from hexapod_mjx.commands.progress import Progress
 
@@ -87,6 +88,11 @@ class _TuneProgress(Progress):
         self.update(record["elapsed_seconds"], info)
 
 
+@contextlib.contextmanager
+def _quiet():
+    yield None
+
+
 def run(args: argparse.Namespace) -> int:
     """Runs ``hexapod tune``; prints the JSON summary to stdout."""
     with contextlib.redirect_stdout(sys.stderr):
@@ -95,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
         if args.resume:
             run_dir = Path(args.resume)
             try:
-                config = tune.load_checkpoint(run_dir)[0]
+                config = scaleout.from_main(lambda: tune.load_checkpoint(run_dir))[0]
             except (ValueError, OSError) as e:  # no run there, or one this version cannot read
                 return refuse("tune", e)
         else:
@@ -103,9 +109,10 @@ def run(args: argparse.Namespace) -> int:
             run_dir = (
                 Path(args.run_dir) if args.run_dir else DEFAULT_ROOT / f"tune-{config.method}-s{config.seed}"
             )
-        if not args.resume and (run_dir / "meta.json").exists():
+        if not args.resume and scaleout.from_main((run_dir / "meta.json").exists):
             return refuse("tune", f"{run_dir} already holds a run; --resume it or pick --run-dir")
-        with _TuneProgress(config.budget_minutes * 60.0, config.method) as progress:
+        shown = scaleout.is_main()  # one progress display and one output for a run's processes
+        with _TuneProgress(config.budget_minutes * 60.0, config.method) if shown else _quiet() as progress:
             result = tune.run(
                 config,
                 run_dir,
@@ -114,13 +121,16 @@ def run(args: argparse.Namespace) -> int:
                 tensorboard=not args.no_tensorboard,
             )
         tuner = result.pop("tuner")
-        print("[tune] held-out evaluation ...", file=sys.stderr, flush=True)
+        if shown:
+            print("[tune] held-out evaluation ...", file=sys.stderr, flush=True)
         heldout = tuner.heldout(
             {"thesis": tuner.x0, "tuned": result["u"]}, args.heldout_robots, args.heldout_seconds
         )
         summary = summarize(result, heldout, tuner)
-        tune.save_solution(run_dir / "tuned_gait.json", tuner, result["u"], summary["metadata"])
-    write_json_result(summary, args.json)
+        if shown:
+            tune.save_solution(run_dir / "tuned_gait.json", tuner, result["u"], summary["metadata"])
+    if shown:
+        write_json_result(summary, args.json)
     return 0
 
 

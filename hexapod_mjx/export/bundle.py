@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from hexapod_mjx.controllers import residual
 from hexapod_mjx.controllers.config import ControllerFile, controller_document, parse_controller_document
 from hexapod_mjx.export import tick_source, xla_tick
 from hexapod_mjx.params import from_dict
@@ -31,7 +32,6 @@ from hexapod_mjx.runtime.bundle import (
     POLICY_OPS,
     SCHEMA,
     TICK_C,
-    PolicyScales,
     check_policy_scales,
     interface_document,
     package_version,
@@ -76,7 +76,7 @@ def export_bundle(
     safety: SafetyLimits | None = None,
     bringup: BringUp | None = None,
     policy_onnx: str | os.PathLike | None = None,
-    policy_scales: PolicyScales | None = None,
+    policy_scales: residual.ResidualScales | None = None,
     native_tick: bool = False,
 ) -> pathlib.Path:
     """Writes a bundle directory (refuses an existing non-empty one).

@@ -91,7 +91,7 @@ class TickParameters(NamedTuple):
     home_joint: tuple[float, ...]  # (18,) the home pose the policy's observation is relative to
     home_motor: tuple[float, ...]  # (18,)
     policy: tuple[PolicyOp, ...] | None  # the policy's operations, or None for the controller alone
-    policy_scales: Any  # `bundle.PolicyScales` (with a policy)
+    policy_scales: Any  # `residual.ResidualScales` (with a policy)
 
     @classmethod
     def of(

@@ -45,6 +45,7 @@ from hexapod_mjx.controllers.walking import WalkingController
 from hexapod_mjx.params import from_dict, to_dict
 from hexapod_mjx.runtime import policy as policy_ops
 from hexapod_mjx.runtime.bringup import BringUp
+from hexapod_mjx.runtime.ethercat_layout import interface_record, load_layout
 from hexapod_mjx.runtime.hardware import motor_counts_per_rev
 from hexapod_mjx.runtime.native_tick import parameters_sha256
 from hexapod_mjx.runtime.safety import SafetyLimits
@@ -60,20 +61,17 @@ TICK_C = "tick.c"
 PACKAGE = "hexapod-mjx"
 
 
-# How a residual action in [-1, 1] maps to the controller: the one type, `residual.ResidualScales`
-# (foot_offset m and current A per unit action, gain the share of the residual applied).
-PolicyScales = residual.ResidualScales
-
-
-def policy_scales_of(doc: dict[str, Any]) -> PolicyScales:
-    """The `PolicyScales` of a policy description (`policy_interface`'s keys: the bundle's
+def policy_scales_of(doc: dict[str, Any]) -> residual.ResidualScales:
+    """The `residual.ResidualScales` of a policy description (`policy_interface`'s keys: the bundle's
     interface or a policy's training metadata); a missing ``residual_gain`` is 1 (metadata
     written before it existed). Values are returned as found; `check_policy_scales` checks them."""
     scale_of = {a.get("name"): a.get("scale") for a in doc.get("action", []) if isinstance(a, dict)}
-    return PolicyScales(scale_of.get("foot_offset"), scale_of.get("current"), doc.get("residual_gain", 1.0))
+    return residual.ResidualScales(
+        scale_of.get("foot_offset"), scale_of.get("current"), doc.get("residual_gain", 1.0)
+    )
 
 
-def check_policy_scales(scales: PolicyScales, where: str) -> None:
+def check_policy_scales(scales: residual.ResidualScales, where: str) -> None:
     """Raises ValueError naming the field unless the scales are finite numbers >= 0 and the gain
     is in (0, 1]."""
     for name, value in scales._asdict().items():
@@ -95,7 +93,7 @@ class Bundle(NamedTuple):
     safety: SafetyLimits
     bringup: BringUp
     policy: list[policy_ops.PolicyOp] | None
-    policy_scales: PolicyScales | None
+    policy_scales: residual.ResidualScales | None
     tick_c: str | None = None  # the generated C tick (`TICK_C`), or None when the bundle has none
 
 
@@ -140,10 +138,12 @@ def interface_document(
         "safety": to_dict(safety),
         "bringup": to_dict(bringup),
         "policy": policy,
+        # the fieldbus: the EtherCAT process-data layout (slaves, identities, sizes) and its hash
+        "ethercat": interface_record(load_layout()),
     }
 
 
-def policy_interface(input_name: str, output_name: str, scales: PolicyScales) -> dict[str, Any]:
+def policy_interface(input_name: str, output_name: str, scales: residual.ResidualScales) -> dict[str, Any]:
     """The policy part of the interface: ONNX names, observation and action layouts with scales."""
     scale_of = {"foot_offset": scales.foot_offset, "current": scales.current}
     return {
@@ -211,6 +211,29 @@ def _check_manifest(path: pathlib.Path) -> dict[str, Any]:
     return manifest
 
 
+def _bus_difference(recorded: Any, expected: dict[str, Any]) -> str:
+    """Which slave and field of a bundle's recorded EtherCAT layout differs from this runtime's."""
+    where = f"this runtime's process-data layout ({expected['name']} v{expected['version']}) has"
+    if not isinstance(recorded, dict) or set(recorded) != set(expected):
+        return f"= {recorded!r}: not a layout record; {where} {sorted(expected)}"
+    slaves, wanted = recorded["slaves"], expected["slaves"]
+    if not isinstance(slaves, list) or len(slaves) != len(wanted):
+        count = len(slaves) if isinstance(slaves, list) else slaves
+        return f"slaves: {count!r} recorded, {where} {len(wanted)}: the bundle was exported for another bus"
+    for got, want in zip(slaves, wanted, strict=True):
+        for field in want:
+            if not isinstance(got, dict) or got.get(field) != want[field]:
+                value = got.get(field) if isinstance(got, dict) else got
+                return (
+                    f"slave {want['position']} ({want['name']}) {field} = {value!r}, {where} "
+                    f"{want[field]!r}: the bundle was exported for another bus"
+                )
+    field = next(k for k in expected if recorded[k] != expected[k])
+    return (
+        f"{field} = {recorded[field]!r}, {where} {expected[field]!r}: the bundle was exported for another bus"
+    )
+
+
 def _check_interface(where: str, interface: Any, expected: dict[str, Any]) -> None:
     if not isinstance(interface, dict):
         raise ValueError(f"{where}: must be a JSON object")
@@ -218,6 +241,8 @@ def _check_interface(where: str, interface: Any, expected: dict[str, Any]) -> No
         state = "unknown" if key in interface else "missing"
         raise ValueError(f"{where}: {state} field {key!r}")
     for key, value in expected.items():
+        if key == "ethercat" and interface[key] != value:
+            raise ValueError(f"{where}: 'ethercat' {_bus_difference(interface[key], value)}")
         if interface[key] != value:
             raise ValueError(
                 f"{where}: {key!r} = {interface[key]!r}, but the bundle's parameters give {value!r} "

@@ -8,10 +8,10 @@ thesis 6.2.3 turn counts into angles: `encoder_angles`.
 
 A backend implements `Hardware`: `open`, `read` (fills a preallocated `SensorBuffer`, returns
 whether the frame is fresh), `write`, `enable`, `disable`, `close`. Backends here: `mujoco`
-(`mujoco_backend`), `udp` (`udp_backend`), `replay` (`replay_backend`). An EtherCAT backend (SOEM,
-as on the thesis's robot with its two Beckhoff FB1111 boards) maps the same calls onto the
-process data image: `read` after ``ec_receive_processdata``, `write` before ``ec_send_processdata``,
-enable/disable through the drives' control word.
+(`mujoco_backend`), `udp` (`udp_backend`), `ethercat` (`ethercat_backend`: SOEM, as on the
+thesis's robot with its two Beckhoff FB1111 boards; `read` after ``receive_processdata``, `write`
+then ``send_processdata``, enable/disable through the drives' control word; the process data
+laid out by `ethercat_layout`), `replay` (`replay_backend`).
 """
 
 from __future__ import annotations

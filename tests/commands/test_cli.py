@@ -246,6 +246,10 @@ def test_run_benchmark_tiny_returns_every_number():
         "controller_tick_us_jax_per_robot",
         "controller_tick_us_jax_scan",
         "controller_tick_us_numpy",
+        "env_steps_per_s",
+        "env_control_steps_per_s",
+        "env_to_physics_ratio",
+        "native_rollout_scaling",
         "peak_rss_mb",
     ]
     for key in positive:
@@ -273,6 +277,23 @@ def test_run_benchmark_tiny_returns_every_number():
     )
     assert r["controller_tick_us_jax_per_robot"] == pytest.approx(
         r["controller_tick_us_jax"] / r["closed_loop_batch"], rel=1e-2
+    )
+    # the training env's step: physics steps = control steps x n_substeps (2), against raw MJX
+    assert r["env_steps_per_s"] == pytest.approx(2 * r["env_control_steps_per_s"], rel=1e-3)
+    assert r["env_to_physics_ratio"] == pytest.approx(r["env_steps_per_s"] / r["mjx_steps_per_s"], rel=1e-3)
+    # one process: the scaling rows' "all processes" are that process, timed once per repeat
+    scaling = r["scaling"]
+    assert r["processes"] == scaling["processes"] == 1 and r["closed_loop_scaling"] == 1.0
+    assert scaling["batch"] == scaling["batch_per_process"] == r["closed_loop_batch"]
+    for row in (scaling["closed_loop"], scaling["mjx"]):
+        assert len(row["one_process_steps_per_s"]) == bench.SCALING_REPEATS
+        assert all(v > 0 for v in row["one_process_steps_per_s"])
+    rollout = scaling["native_rollout"]
+    assert rollout["threads"] == r["machine"]["cpu_count"]
+    assert (
+        len(rollout["one_thread_steps_per_s"])
+        == len(rollout["all_threads_steps_per_s"])
+        == bench.SCALING_REPEATS
     )
     assert r["settings"]["closed_loop_ticks"] == 5 and r["settings"]["walk_command_vx"] == bench.WALK_VX
     assert r["compile_s"] >= r["compile_lower_s"] > 0

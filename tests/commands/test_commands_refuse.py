@@ -51,8 +51,11 @@ CASES = [
     (["run", "--bundle", "{d}/bundle", "--seconds", "-2"], "must be a finite number > 0"),
     (["hw-sim", "--bundle", "{d}/missing"], "not a directory"),
     (["hw-sim", "--loss", "1"], "in [0, 1)"),
+    (["ecat-sim"], "--ifname IF is required"),
     (["bench-runtime", "tick", "--backends", "foo"], "allowed: a comma-separated list of numpy"),
     (["bench-runtime", "tick", "--spin-us", "-1"], "comma-separated microseconds"),
+    (["bench-scaling", "tune", "--many", "1"], "argument --many: 1: allowed range 2 to 4096"),
+    (["bench-scaling", "train", "--iterations", "1"], "argument --iterations: 1: allowed range 2 to 100000"),
     (["info", "--xml"], "expected one argument"),
 ]
 

@@ -22,7 +22,7 @@ from hexapod_mjx.runtime.policy import MlpPolicy
 from hexapod_mjx.runtime.replay_backend import ReplayHardware
 
 OBS, ACT = residual.observation_size(), 36
-SCALES = B.PolicyScales(foot_offset=0.02, current=0.3)
+SCALES = residual.ResidualScales(foot_offset=0.02, current=0.3)
 
 
 @pytest.fixture(scope="module")

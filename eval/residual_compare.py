@@ -1,5 +1,5 @@
-"""Held-out comparison of a residual policy with the tuned base alone (what issue "residual
-learning" asks to show), on the training env's step program.
+"""Held-out comparison of a residual policy with the tuned base alone, on the training env's step
+program and from the env's own metrics.
 
 `compare(env, actor)` runs the same held-out robots (reset keys from `HELDOUT_SEED`, a stream
 training never draws: training resets from its own seed's keys) twice, once with the policy's
@@ -9,11 +9,13 @@ deterministic actions (as deployed, at a residual gain: `deployed`) and once wit
 * ``push``: pushes at full strength (``push_scale`` 1: magnitudes uniform up to the task's
   ``push_force``, every ``push_interval``), randomized physics, random commands: the fraction of
   robots that never fall within the window (survival).
-* ``flat``: no pushes, the same randomized robots and commands: velocity-tracking RMS (body-frame
-  horizontal velocity against the command, |v_xy - v_cmd|), yaw-rate tracking RMS and the
-  electrical cost of transport `actuator.cost_of_transport` of the batch's mean power drawn and
-  mean speed over the scored steps (P: `actuator.power_drawn`; v: the env's ``speed`` metric;
-  m: the nominal total mass).
+* ``flat``: no pushes, the same randomized robots and commands: velocity-tracking RMS (the env's
+  ``velocity_tracking_error_mps``: body-frame horizontal velocity against the command,
+  |v_xy - v_cmd|), yaw-rate tracking RMS (``yaw_rate_tracking_error_radps``) and the electrical
+  cost of transport of the surviving robots, `actuator.cost_of_transport` of their mean power
+  drawn (``electrical_power_w``, `actuator.power_drawn`) and their mean speed of progress
+  (`actuator.speed_of_progress` over the scored time), m the nominal total mass: a ratio of
+  means, which commands near standstill (random commands include them) do not dominate.
 
 Only robots still in their first episode count (a robot that fell is reset by the env and
 leaves the statistics), and the first ``settle_seconds`` are skipped. Each scenario also reports
@@ -50,21 +52,6 @@ if TYPE_CHECKING:
 HELDOUT_SEED = 1_000_003
 
 
-def _offset(name: str) -> int:
-    """Start of a slice of the sensed observation (`residual.OBSERVATION_LAYOUT`)."""
-    start = 0
-    for n, size in residual.OBSERVATION_LAYOUT:
-        if n == name:
-            return start
-        start += size
-    raise KeyError(name)
-
-
-COMMAND = slice(_offset("command"), _offset("command") + 3)
-BASE_VELOCITY = slice(residual.observation_size(), residual.observation_size() + 3)  # privileged
-BASE_ANGULAR_VELOCITY = slice(BASE_VELOCITY.stop, BASE_VELOCITY.stop + 3)
-
-
 def rollout(
     env: RslRlVecEnv,
     actor: Callable[[TensorDict], torch.Tensor] | None,
@@ -73,43 +60,52 @@ def rollout(
     seed: int = HELDOUT_SEED,
     settle_seconds: float = 1.0,
 ) -> dict[str, float]:
-    """One scenario with `actor` (None: zero actions, the base alone); see the module docstring."""
+    """One scenario with `actor` (None: zero actions, the base alone); see the module docstring.
+    Every figure comes from the env's own per-robot metrics (`RslRlVecEnv.step_metrics`) and
+    torso positions, over the robots still in their first episode."""
     n = env.num_envs
+    dt = env.env.dt
     env.reset(seed)
     env.push_scale = push_scale
     obs = env.get_observations()
-    alive = torch.ones(n, dtype=torch.bool)
+    alive = np.ones(n, dtype=bool)
     zeros = torch.zeros(n, env.num_actions)
-    sq_v = sq_w = count = power = speed = 0.0
+    sq_v = sq_w = count = 0.0
+    energy = np.zeros(n)
     time_outs = 0
-    steps = int(round(seconds / env.env.dt))
-    settle = int(round(settle_seconds / env.env.dt))
+    steps = int(round(seconds / dt))
+    settle = min(int(round(settle_seconds / dt)), steps)
+    start_xy = env.torso_xy()
     with torch.inference_mode():
         for k in range(steps):
             action = zeros if actor is None else actor(obs)
             obs, _, dones, extras = env.step(action)
-            last = extras["final_obs"]
-            fell = dones & ~extras["time_outs"]
+            timed_out = extras["time_outs"].numpy()
+            fell = dones.numpy() & ~timed_out
             if k >= settle:
-                state, privileged = last["state"], last["privileged_state"]
-                mask = (alive & ~fell).float()
-                command = state[:, COMMAND]
-                v_err = privileged[:, BASE_VELOCITY][:, :2] - command[:, :2]
-                w_err = privileged[:, BASE_ANGULAR_VELOCITY][:, 2] - command[:, 2]
-                sq_v += float((mask * (v_err**2).sum(-1)).sum())
-                sq_w += float((mask * w_err**2).sum())
-                count += float(mask.sum())
-                power += float(extras["log"]["Metrics/electrical_power_w"])
-                speed += float(extras["log"]["Metrics/speed"])
-            time_outs += int(extras["time_outs"].sum())
-            alive &= ~(fell | extras["time_outs"])
+                m = env.step_metrics()
+                scored = alive & ~fell
+                sq_v += float(np.sum(scored * m["velocity_tracking_error_mps"] ** 2))
+                sq_w += float(np.sum(scored * m["yaw_rate_tracking_error_radps"] ** 2))
+                count += float(scored.sum())
+                energy += scored * m["electrical_power_w"] * dt
+            time_outs += int(timed_out.sum())
+            alive &= ~(fell | timed_out)
+            if k + 1 == settle:
+                start_xy = env.torso_xy()
+    duration = max(steps - settle, 1) * dt
+    speed = actuator.speed_of_progress(env.torso_xy() - start_xy, duration)
     mass = env.env.ctrl.robot.total_mass
-    scored = max(steps - settle, 1)
+    cot = (
+        actuator.cost_of_transport(np.mean(energy[alive]) / duration, mass, np.mean(speed[alive]))
+        if alive.any()
+        else float("nan")
+    )
     return {
-        "survival": float(alive.float().mean()),
+        "survival": float(alive.mean()),
         "velocity_tracking_rms": float(np.sqrt(sq_v / count)) if count else float("nan"),
         "yaw_rate_tracking_rms": float(np.sqrt(sq_w / count)) if count else float("nan"),
-        "cost_of_transport": float(actuator.cost_of_transport(power / scored, mass, speed / scored)),
+        "cost_of_transport": float(cot),
         "robots": float(n),
         "seconds": seconds,
         "scored_robot_steps": count,
@@ -120,9 +116,9 @@ def rollout(
 def deployed(
     actor: Callable[[TensorDict], torch.Tensor], residual_gain: float
 ) -> Callable[[TensorDict], torch.Tensor]:
-    """`actor` as a deployment applies it: `residual.policy_action` (clipped, times
+    """`actor` as a deployment applies it: `residual.sanitize_action` in ``deploy`` mode (clipped, times
     `residual_gain`), the function the runtime and the evaluation's rollouts call."""
-    return lambda obs: residual.policy_action(actor(obs), residual_gain, torch)[0]
+    return lambda obs: residual.sanitize_action(actor(obs), "deploy", residual_gain, torch).action
 
 
 def exported_actor(ops: list) -> Callable[[TensorDict], torch.Tensor]:
