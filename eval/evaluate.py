@@ -26,6 +26,7 @@ import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
+from hexapod_mjx import scaleout
 from hexapod_mjx.controllers import config, residual, walking
 from hexapod_mjx.eval import battery, walk
 
@@ -92,8 +93,15 @@ def evaluate(
     size: battery.BatterySize,
     seed: int = battery.SEED,
     log: Callable[[str], None] = lambda _: None,
+    split: bool = False,
 ) -> Evaluation:
     """Runs the battery for every available controller of `names`, in order.
+
+    `split`: in a run of several processes (``hexapod --processes N eval``, `scaleout`) every
+    process calls it and the available controllers are dealt out in turn, the k-th to process
+    k mod N, which runs its whole battery (the same batches, so the same compiled programs and
+    results as in one process); the results are then gathered, so every process returns the
+    one-process run's evaluation (timings aside).
 
     When the residual policy is among them, the other MJX controllers run with its zero policy
     (`walk.zero_policy`: the same network with a zero output layer, so their action is exactly
@@ -107,12 +115,18 @@ def evaluate(
     timings: dict[str, Any] = {}
     found = residual_policy() if "residual" in names else None
     shared = None if found is None else walk.zero_policy(found[1])
+    where = scaleout.place()
+    dealt = 0
     for name in names:
         ctrl, note = resolve_controller(name)
         if ctrl is None:
             skipped[name] = note
             log(f"{name}: {note}")
             continue
+        controllers[name] = ctrl
+        dealt += 1
+        if split and (dealt - 1) % where.world_size != where.rank:
+            continue  # another process's
         log(f"{name}: {note}")
         start = time.perf_counter()
         if name == "runtime":
@@ -121,7 +135,14 @@ def evaluate(
             policy = found[1] if name == "residual" else shared
             results[name], parts = battery.run_battery(ctrl, size, seed, log, policy)
         timings[name] = {**parts, "total_s": time.perf_counter() - start}
-        controllers[name] = ctrl
+    if split and where.world_size > 1:
+        scaleout.barrier()  # the processes that finish first wait without CPU
+        everyone: tuple[dict, dict] = ({}, {})
+        for share in scaleout.gather_objects((results, timings)):
+            everyone[0].update(share[0])
+            everyone[1].update(share[1])
+        results = {n: everyone[0][n] for n in controllers}  # in the order of `names`
+        timings = {n: everyone[1][n] for n in controllers}
     return Evaluation(controllers, results, skipped, size, seed, timings)
 
 

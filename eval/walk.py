@@ -5,7 +5,9 @@
 metrics the thesis reports (speed, roll and pitch, falls) with the time series for plots and for
 the evaluation battery's metrics (`hexapod_mjx.eval.metrics`, `hexapod_mjx.eval.battery`):
 foot positions and contacts, motor currents, velocities and torques, spring deflections.
-Optional per-robot physics (`PhysicsVariation`) and per-tick pushes on the torso.
+Optional per-robot physics (`PhysicsVariation`) and per-tick pushes on the torso. With
+``split`` the robots are split over the processes of a run (`hexapod_mjx.scaleout`,
+`split_robots`): each process walks its share of the same robots and the series is gathered.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hexapod_mjx import actuator
+from hexapod_mjx import actuator, scaleout
 from hexapod_mjx.controllers import gait, residual, walking
 from hexapod_mjx.envs import closed_loop
 from hexapod_mjx.envs.randomize import random_pose
@@ -167,6 +169,7 @@ def walk_rollouts(
     force: Any = None,
     policy: ResidualPolicy | None = None,
     progress: Callable[[float], None] | None = None,
+    split: bool = False,
 ) -> tuple[list[dict], WalkSeries]:
     """Runs `batch` robots per command schedule, all schedules in one batch of
     ``batch * len(schedules)``; returns the metrics of each schedule and the whole series
@@ -177,7 +180,12 @@ def walk_rollouts(
         (payload, parameter shifts), or None for the nominal model.
       force: (ticks, batch * len(schedules), 3) horizontal pushes on the torso, N, or None.
       policy: a residual policy on top of `ctrl` (`closed_loop_scan`), or None.
-      progress: called with the seconds simulated so far (`closed_loop_scan`), or None.
+      progress: called with the seconds simulated so far (`closed_loop_scan`), or None. With
+        `split`, pass a callable on every process (None selects another program).
+      split: in a run of several processes (`scaleout`), each walks its share of the robots
+        (`split_robots`) and every process gets the whole series; every process must call it.
+        The robots are the one-process batch's: the whole batch's start states are computed
+        on every process and each takes its rows.
     """
     if not schedules:
         raise ValueError("schedules: allowed: a non-empty list of segment lists")
@@ -198,8 +206,21 @@ def walk_rollouts(
     # in the simulator's dtype, whatever x64 promotes: the closed loop returns it so (chunks feed it back)
     cstate = cast_floats(jax.vmap(lambda _: walking.init_walking(ctrl, jnp))(jnp.arange(total)), sim.dtype)
     force = None if force is None else jnp.asarray(force, sim.dtype)
-    series = closed_loop_scan(sim, ctrl, state, cstate, commands, force, policy, progress)
-    series = jax.tree_util.tree_map(np.asarray, series)
+
+    def walk(rows: np.ndarray | None) -> WalkSeries:
+        def take(tree: Any, axis: int = 0) -> Any:
+            if rows is None or tree is None:
+                return tree
+            return jax.tree_util.tree_map(lambda x: jnp.take(x, rows, axis=axis), tree)
+
+        return closed_loop_scan(
+            sim, ctrl, take(state), take(cstate), take(commands, 1), take(force, 1), policy, progress
+        )
+
+    if split and scaleout.place().world_size > 1:
+        series = split_robots(walk, total)
+    else:
+        series = jax.tree_util.tree_map(np.asarray, walk(None))
     metrics = [
         walk_metrics(
             ctrl, segments, jax.tree_util.tree_map(lambda x, i=i: x[:, i * batch : (i + 1) * batch], series)
@@ -207,6 +228,26 @@ def walk_rollouts(
         for i, segments in enumerate(schedules)
     ]
     return metrics, series
+
+
+def split_robots(walk_share: Callable[[np.ndarray], WalkSeries], robots: int) -> WalkSeries:
+    """The NumPy series (ticks, robots, ...) of a batch split over the processes of a run
+    (`scaleout`): this process walks the robots `scaleout.share` gives it (a contiguous chunk,
+    the last ones padded with robot ``robots - 1``), ``walk_share(indices)`` -> (ticks, share,
+    ...), and the shares are all-gathered in robot order as raw bytes (bit for bit, any dtype:
+    bool, float64). Every process of the run must call it; one process walks every robot."""
+    rows = scaleout.share(robots)
+    leaves, treedef = jax.tree_util.tree_flatten(walk_share(rows))
+    per_robot = [np.ascontiguousarray(np.swapaxes(np.asarray(x), 0, 1)) for x in leaves]
+    packed = np.concatenate([x.reshape(len(rows), -1).view(np.uint8) for x in per_robot], axis=1)
+    whole = scaleout.gather_share(packed, robots)
+    out, at = [], 0
+    for x in per_robot:
+        size = x[0].nbytes
+        part = np.ascontiguousarray(whole[:, at : at + size]).view(x.dtype).reshape(robots, *x.shape[1:])
+        out.append(np.swapaxes(part, 0, 1))
+        at += size
+    return jax.tree_util.tree_unflatten(treedef, out)
 
 
 def initial_poses(sim: HexapodSim, robots: int, seed: int) -> jax.Array:
@@ -224,9 +265,13 @@ def walk_rollout(
     seed: int = 0,
     sim: HexapodSim | None = None,
     progress: Callable[[float], None] | None = None,
+    split: bool = False,
 ) -> tuple[dict, WalkSeries]:
-    """Runs the walking controller on one schedule; returns (metrics, series)."""
-    metrics, series = walk_rollouts(ctrl, [segments], seconds, batch, seed, sim, progress=progress)
+    """Runs the walking controller on one schedule; returns (metrics, series). `split`: the
+    robots split over the processes of a run (`walk_rollouts`)."""
+    metrics, series = walk_rollouts(
+        ctrl, [segments], seconds, batch, seed, sim, progress=progress, split=split
+    )
     return metrics[0], series
 
 

@@ -50,6 +50,11 @@ class Command:
         (`hexapod_mjx.scaleout`): "jax" (the processes' JAX runtimes joined by jax.distributed),
         "torch" (torch.distributed only: rsl-rl's PPO; each process's JAX on its own), or ""
         (it runs in one process).
+      every_core: whether a command that scales runs as `scaleout.default_processes` processes
+        (one per core) when ``--processes`` is not given; False: one process unless asked. walk
+        and eval split only when asked: every process compiles its programs again (JAX's
+        persistent cache keys a CPU program by its device), and the README's ``hexapod walk``
+        took 53-60 s as two processes against 37-49 s as one on 2 cores.
     """
 
     name: str
@@ -57,6 +62,7 @@ class Command:
     module: ModuleType
     jax: bool
     scales: str = ""
+    every_core: bool = True
 
 
 COMMANDS: list[Command] = [
@@ -67,6 +73,8 @@ COMMANDS: list[Command] = [
         "walk a batch of robots with the tuned (or the thesis) controller, print metrics",
         walk,
         jax=True,
+        scales="jax",
+        every_core=False,
     ),
     Command(
         "tune",
@@ -93,6 +101,8 @@ COMMANDS: list[Command] = [
         "run the evaluation battery on controllers and write an HTML/Markdown/JSON report",
         eval_command,
         jax=True,
+        scales="jax",
+        every_core=False,
     ),
     Command(
         "export",
@@ -137,8 +147,9 @@ def build_parser(commands: Sequence[Command] = COMMANDS) -> argparse.ArgumentPar
         type=_processes_arg,
         default=None,
         metavar="N",
-        help="processes of the run for tune, train and bench (default: $HEXAPOD_PROCESSES, else one "
-        "per GPU, else one per CPU core; 1: one process); started through torchrun's API",
+        help="processes of the run for walk, eval, tune, train and bench, which split their work "
+        "over them (default for tune, train and bench: $HEXAPOD_PROCESSES, else one per GPU, else "
+        "one per CPU core; walk and eval: 1); started through torchrun's API",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for cmd in commands:
@@ -164,7 +175,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     command: Command = args._command
     place = scaleout.Place.from_environ()
     if place.world_size == 1:  # not started by torchrun: start the run's processes here
-        processes = args.processes or (scaleout.default_processes() if command.scales else 1)
+        processes = args.processes or (
+            scaleout.default_processes() if command.scales and command.every_core else 1
+        )
         if processes > 1 and not command.scales:
             return refuse(
                 command.name, f"--processes {processes}; allowed: 1 ({command.name} runs in one process)"

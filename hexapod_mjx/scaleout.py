@@ -133,9 +133,33 @@ def join(environ: Mapping[str, str] = os.environ, jax_collectives: bool = True) 
         coordinator_address=f"{where.master_addr}:{where.jax_port}",
         num_processes=where.world_size,
         process_id=where.rank,
+        local_device_ids=_own_gpu(where),
     )
     _mjx_on_local_device(jax.local_devices()[0])
     return where
+
+
+def _own_gpu(where: Place) -> list[int] | None:
+    """``[LOCAL_RANK]`` where JAX has a CUDA plugin installed and the machine has a GPU for each
+    of its processes, so that each process computes on its own GPU (without it every process
+    would see all of them and compute on the first); None on CPU. Written to
+    ``jax.distributed.initialize``'s documented ``local_device_ids``; not yet run on GPUs."""
+    from importlib import metadata
+
+    def installed(name: str) -> bool:
+        try:
+            metadata.version(name)
+        except metadata.PackageNotFoundError:
+            return False
+        return True
+
+    if not any(installed(p) for p in ("jax-cuda12-plugin", "jax-cuda13-plugin")):
+        return None
+    try:
+        import torch
+    except ImportError:
+        return None
+    return [where.local_rank] if torch.cuda.device_count() >= where.local_world_size else None
 
 
 def _mjx_on_local_device(device: Any) -> None:
@@ -301,6 +325,18 @@ def broadcast(obj: T) -> T:
     padded = np.zeros(size, np.uint8)
     padded[: payload.size] = payload
     return pickle.loads(np.asarray(multihost_utils.broadcast_one_to_all(padded)).tobytes())
+
+
+def gather_objects(obj: Any) -> list[Any]:
+    """Every process's `obj` (any picklable value), in rank order, on every process."""
+    if _place.world_size == 1:
+        return [obj]
+    payload = np.frombuffer(pickle.dumps(obj), np.uint8)
+    sizes = allgather(np.array([payload.size], np.int32))
+    padded = np.zeros((1, int(sizes.max())), np.uint8)
+    padded[0, : payload.size] = payload
+    rows = allgather(padded)
+    return [pickle.loads(rows[r, : sizes[r]].tobytes()) for r in range(len(sizes))]
 
 
 def from_main(fn: Callable[[], T]) -> T:

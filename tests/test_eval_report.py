@@ -35,31 +35,26 @@ FIGURES = (
 )
 
 
-@pytest.fixture(scope="module")
-def quick_report(tmp_path_factory):
-    """`hexapod eval --quick`: the thesis controller, the shipped residual policy (skipped
-    when none is shipped) and the runtime (when it imports). The tuned gait runs the thesis
-    controller's code path and compiled programs, so it is left out to save its run time."""
-    out = tmp_path_factory.mktemp("eval") / "report"
+def _quick_eval(out: pathlib.Path, processes: int) -> subprocess.CompletedProcess:
+    """`hexapod --processes N eval --quick`: the thesis controller, the shipped residual policy
+    (skipped when none is shipped) and the runtime (when it imports). The tuned gait runs the
+    thesis controller's code path and compiled programs, so it is left out to save its run time."""
     env = {
         **os.environ,
         "MUJOCO_GL": "egl",
         "JAX_COMPILATION_CACHE_DIR": CACHE,
         "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "1",
     }
-    controllers = "thesis,residual,runtime"
-    command = [
-        sys.executable,
-        "-m",
-        "hexapod_mjx.cli",
-        "eval",
-        "--quick",
-        "--controllers",
-        controllers,
-        "--out",
-        str(out),
-    ]
-    run = subprocess.run(command, env=env, capture_output=True, text=True, timeout=900)
+    command = [sys.executable, "-m", "hexapod_mjx.cli", "--processes", str(processes), "eval", "--quick"]
+    command += ["--controllers", "thesis,residual,runtime", "--out", str(out)]
+    return subprocess.run(command, env=env, capture_output=True, text=True, timeout=900)
+
+
+@pytest.fixture(scope="module")
+def quick_report(tmp_path_factory):
+    """`hexapod eval --quick` in one process (`_quick_eval`)."""
+    out = tmp_path_factory.mktemp("eval") / "report"
+    run = _quick_eval(out, 1)
     assert run.returncode == 0, run.stderr[-3000:]
     paths = json.loads(run.stdout)
     print(f"hexapod eval --quick: {paths['wall_s']} s")
@@ -117,6 +112,22 @@ def test_quick_report_writes_metrics_for_every_scenario(quick_report):
     assert paths["notes"] == []  # every figure, the GIF included, was made
     for name in (*FIGURES, "walk.gif", "report.md", "report.html"):
         assert (out / name).stat().st_size > 1000, name
+
+
+def test_two_processes_write_the_one_process_metrics_once(quick_report, tmp_path):
+    """``hexapod --processes 2 eval --quick``: the controllers dealt out to the two processes
+    (thesis and runtime to process 0, residual to process 1), each running its whole battery,
+    the results gathered; process 0 logs and writes the report: the one-process run's metrics,
+    bit for bit (the same batches: the same compiled programs)."""
+    out = tmp_path / "report"
+    run = _quick_eval(out, 2)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert json.loads(run.stdout)["markdown"] == str(out / "report.md")  # process 0's document
+    assert len(re.findall(r"\[eval\] report in", run.stderr)) == 1
+    one = json.loads((quick_report[0] / "metrics.json").read_text())
+    two = json.loads((out / "metrics.json").read_text())
+    assert list(two) == list(one) and two == one
+    assert json.loads((out / "run.json").read_text())["evaluated"] == list(one)
 
 
 def test_markdown_summary_has_the_thesis_table_and_its_figures(quick_report):

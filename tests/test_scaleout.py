@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -58,8 +59,8 @@ def test_processes_refusals_exit_2(capsys):
         cli.main(["--processes", "0", "tune"])
     assert e.value.code == 2
     assert "argument --processes: '0': allowed range 1 to 4096" in capsys.readouterr().err
-    assert cli.main(["--processes", "2", "walk"]) == 2
-    assert "--processes 2; allowed: 1 (walk runs in one process)" in capsys.readouterr().err
+    assert cli.main(["--processes", "2", "info"]) == 2
+    assert "--processes 2; allowed: 1 (info runs in one process)" in capsys.readouterr().err
 
 
 _WORKER = textwrap.dedent(
@@ -196,3 +197,36 @@ def test_train_refuses_a_batch_the_processes_do_not_divide(tmp_path):
     assert done.returncode == 2 and not done.stdout
     lines = [line for line in done.stderr.splitlines() if line.startswith("hexapod train:")]
     assert lines == ["hexapod train: TrainConfig.num_envs = 7; allowed: a multiple of the 2 processes"]
+
+
+def test_two_processes_walk_the_one_process_robots_and_report_once(tmp_path):
+    """``hexapod --processes 2 walk --batch 3``: process 0 walks robots 0 and 1, process 1 robot
+    2 (and robot 2 again: the padding that gives both one shape); the robots differ (each its own
+    start heading and joint angles, `eval.walk.initial_poses`), the series is gathered and
+    process 0 alone prints and writes the JSON: the one-process run's metrics. A split that gave
+    both processes the same robots, or kept the padding, would change the means. The one-process
+    run runs beside the two-process one (the three processes compile at the same time)."""
+    walk = ["walk", "--params", "thesis", "--batch", "3", "--seconds", "1.5", "--seed", "5"]
+    command = [sys.executable, "-m", "hexapod_mjx.cli", "--processes", "1", *walk]
+    one = subprocess.Popen(
+        [*command, "--json", str(tmp_path / "one.json")], stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
+    two = _hexapod("--processes", "2", *walk, "--json", str(tmp_path / "two.json"))
+    _, err = one.communicate(timeout=900)
+    assert one.returncode == 0, err.decode()[-4000:]
+    assert two.returncode == 0, two.stderr[-4000:]
+    assert len(re.findall(r"compiled in", two.stderr)) == 1  # progress from process 0 only
+    result = json.loads(two.stdout)  # one JSON document: process 0's
+    assert result == json.loads((tmp_path / "two.json").read_text())
+    reference = json.loads((tmp_path / "one.json").read_text())
+    assert result["batch"] == reference["batch"] == 3 and result["falls"] == reference["falls"] == 0
+    assert reference["speed_min_mps"] < reference["speed_mps"]  # the robots walk differently
+    # Bit for bit on the development machine; XLA may round a 2-robot program other than a
+    # 3-robot one on another CPU, so the floats are compared to 1e-5 relative: far below what a
+    # wrong split changes (the three robots' speeds differ by about 0.7 %).
+    assert result.keys() == reference.keys()
+    for key, value in reference.items():
+        if isinstance(value, float) or (isinstance(value, list) and value and isinstance(value[0], float)):
+            assert np.allclose(result[key], value, rtol=1e-5, atol=1e-9), key
+        else:
+            assert result[key] == value, key

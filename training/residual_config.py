@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from hexapod_mjx.controllers import residual
-from hexapod_mjx.envs.task import RewardScales
+from hexapod_mjx.envs.task import RewardScales, TaskParams
 from hexapod_mjx.params import Validated, param
 
 
@@ -40,7 +40,14 @@ class TrainConfig(Validated):
     num_steps_per_env: int = param(
         24, unit="-", lo=1, hi=1000, source="rsl_rl", why="rollout length per iteration"
     )
-    episode_seconds: float = param(20.0, unit="s", lo=0.0, lo_open=True, source="chosen", why="time limit")
+    episode_seconds: float = param(
+        TaskParams().episode_seconds,
+        unit="s",
+        lo=0.0,
+        lo_open=True,
+        source="chosen",
+        why="time limit (`TaskParams.episode_seconds`, whose default is this one)",
+    )
     push_force: float = param(
         150.0,
         unit="N",

@@ -8,6 +8,10 @@ Runs `battery.scenarios` for each available controller of `CONTROLLERS` (resolve
 writes the report (`report.write_report`) to DIR. Progress goes to stderr; stdout gets the
 paths written, as JSON. Heavy imports (jax, mujoco) happen inside `run`, after ``MUJOCO_GL``
 is set for offscreen rendering.
+
+``hexapod --processes N eval`` deals the controllers out to N processes
+(`hexapod_mjx.scaleout`, `evaluate.evaluate` with ``split``); process 0 alone logs, writes the
+report and prints its paths: the metrics of the one-process run.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import os
 import sys
 import time
 
+from hexapod_mjx import scaleout
 from hexapod_mjx.commands.args import ranged_arg, refuse
 from hexapod_mjx.controllers.config import NAMED_CONTROLLERS
 
@@ -97,23 +102,28 @@ def run(args: argparse.Namespace) -> int:
                 return refuse("eval", e)
     if sys.platform.startswith("linux"):
         os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering of the GIF (eval.render)
+    main = scaleout.is_main()  # one log and one report for a run's processes
     with contextlib.redirect_stdout(sys.stderr):
         from hexapod_mjx.eval import battery, evaluate, report
 
         start = time.perf_counter()
         size = battery.QUICK if args.quick else battery.FULL
         seed = battery.SEED if args.seed is None else args.seed
-        evaluation = evaluate.evaluate(
-            args.controllers, size, seed, log=lambda m: print(f"[eval] {m}", flush=True)
-        )
+        log = (lambda m: print(f"[eval] {m}", flush=True)) if main else (lambda _m: None)
+        evaluation = evaluate.evaluate(args.controllers, size, seed, log=log, split=True)
         evaluation.timings["battery_s"] = time.perf_counter() - start
         if not evaluation.results:
-            print(
-                "hexapod eval: no controller could be evaluated (see the skip reasons above)", file=sys.stderr
-            )
+            if main:
+                print(
+                    "hexapod eval: no controller could be evaluated (see the skip reasons above)",
+                    file=sys.stderr,
+                )
             return 1
-        paths = report.write_report(evaluation, args.out, dpi=args.dpi, gif_seconds=args.gif_seconds)
-        total = time.perf_counter() - start
-        print(f"[eval] report in {args.out} after {total:.0f} s", flush=True)
-    sys.stdout.write(json.dumps({**paths, "wall_s": round(total, 1)}, indent=2) + "\n")
+        if main:
+            paths = report.write_report(evaluation, args.out, dpi=args.dpi, gif_seconds=args.gif_seconds)
+            total = time.perf_counter() - start
+            print(f"[eval] report in {args.out} after {total:.0f} s", flush=True)
+    if main:
+        sys.stdout.write(json.dumps({**paths, "wall_s": round(total, 1)}, indent=2) + "\n")
+    scaleout.barrier()  # the others wait for process 0's report
     return 0

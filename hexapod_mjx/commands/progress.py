@@ -14,17 +14,18 @@ class Progress:
     """Progress of one command towards `total` (in `unit`: "s simulated", "s of budget", ...).
 
     Use as a context manager; `phase` names what runs now (e.g. "compiling"), `update` moves the
-    bar to `completed` with a line of `info`.
+    bar to `completed` with a line of `info`. Not `shown` (the processes of a run other than
+    process 0), it shows nothing.
     """
 
-    def __init__(self, command: str, total: float, unit: str):
+    def __init__(self, command: str, total: float, unit: str, shown: bool = True):
         from rich.console import Console
         from rich.progress import BarColumn, TextColumn, TimeElapsedColumn
         from rich.progress import Progress as Bar
 
-        self.command, self.total, self.unit = command, total, unit
+        self.command, self.total, self.unit, self.shown = command, total, unit, shown
         self.console = Console(stderr=True)
-        self.live = self.console.is_terminal
+        self.live = shown and self.console.is_terminal
         self.bar = Bar(
             TextColumn(f"[bold]{command}"),
             BarColumn(),
@@ -57,6 +58,8 @@ class Progress:
 
     def line(self, text: str) -> None:
         """A line on stderr, prefixed with the command's name (printed above a live bar)."""
+        if not self.shown:
+            return
         if self.live:
             self.console.print(f"[{self.command}] {text}")
         else:

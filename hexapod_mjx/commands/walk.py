@@ -6,6 +6,11 @@ roll/pitch and falls as JSON and plots body height, roll, pitch and joint errors
         [--direction RAD] [--yaw-rate RAD/S] [--seconds S] [--batch N] [--json FILE] [--plot FILE]
 
 Exit status 0 when no robot fell, 1 when one did, 2 for a refused input.
+
+``hexapod --processes N walk`` splits the batch over N processes (`hexapod_mjx.scaleout`): each
+walks its share of the same robots (`eval.walk.walk_rollouts` with ``split``), the series is
+gathered, and process 0 alone prints the metrics, shows the progress and writes ``--json`` and
+``--plot``: the metrics of the one-process run.
 """
 
 from __future__ import annotations
@@ -13,6 +18,7 @@ from __future__ import annotations
 import argparse
 import time
 
+from hexapod_mjx import scaleout
 from hexapod_mjx.commands.args import batch_sizes_arg, positive_float_arg, refuse, write_json_result
 from hexapod_mjx.commands.progress import Progress
 
@@ -112,7 +118,8 @@ def run(args: argparse.Namespace) -> int:
     vx, vy, yaw_rate = command.velocity
     segment = Segment(0.0, vx=vx, vy=vy, yaw_rate=yaw_rate)
     robots = args.batch[0]
-    with Progress("walk", args.seconds, "s simulated") as progress:
+    main = scaleout.is_main()  # one progress display and one output for a run's processes
+    with Progress("walk", args.seconds, "s simulated", shown=main) as progress:
         progress.phase(f"{robots} robots, controller {args.params}: compiling the closed loop ...")
         clock = {"start": time.perf_counter()}
 
@@ -125,14 +132,18 @@ def run(args: argparse.Namespace) -> int:
                 rate = robots * seconds / (now - clock["walking"])
                 progress.update(seconds, f"{rate:.1f} robot-seconds per second")
 
-        metrics, series = walk_rollout(ctrl, [segment], args.seconds, robots, args.seed, progress=simulated)
+        metrics, series = walk_rollout(
+            ctrl, [segment], args.seconds, robots, args.seed, progress=simulated, split=True
+        )
         metrics["params"] = args.params
-        if args.plot:
+        if args.plot and main:
             from hexapod_mjx.eval.plots import plot_walk
 
             plot_walk(ctrl, series, args.plot)
             progress.line(f"plot in {args.plot}")
-    write_json_result(metrics, args.json)
+    if main:
+        write_json_result(metrics, args.json)
+    scaleout.barrier()  # the others wait for process 0's files (torchrun stops a run at an exit 1)
     return 0 if metrics["falls"] == 0 else 1
 
 
