@@ -155,11 +155,16 @@ def _own_gpu(where: Place) -> list[int] | None:
 
     if not any(installed(p) for p in ("jax-cuda12-plugin", "jax-cuda13-plugin")):
         return None
+    return [where.local_rank] if _cuda_devices() >= where.local_world_size else None
+
+
+def _cuda_devices() -> int:
+    """CUDA devices torch sees (0 without torch or CUDA)."""
     try:
         import torch
     except ImportError:
-        return None
-    return [where.local_rank] if torch.cuda.device_count() >= where.local_world_size else None
+        return 0
+    return torch.cuda.device_count() if torch.cuda.is_available() else 0
 
 
 def _mjx_on_local_device(device: Any) -> None:
@@ -220,13 +225,9 @@ def default_processes(environ: Mapping[str, str] = os.environ) -> int:
     text = environ.get(PROCESSES_ENV)
     if text:
         return processes_count(text, PROCESSES_ENV)
-    try:
-        import torch
-
-        if torch.cuda.is_available():
-            return max(1, torch.cuda.device_count())
-    except ImportError:
-        pass
+    gpus = _cuda_devices()
+    if gpus:
+        return gpus
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
@@ -318,13 +319,7 @@ def broadcast(obj: T) -> T:
     """Process 0's `obj` (any picklable value) on every process."""
     if _place.world_size == 1:
         return obj
-    from jax.experimental import multihost_utils
-
-    payload = np.frombuffer(pickle.dumps(obj), np.uint8) if is_main() else np.zeros(0, np.uint8)
-    size = int(multihost_utils.broadcast_one_to_all(np.int64(payload.size)))
-    padded = np.zeros(size, np.uint8)
-    padded[: payload.size] = payload
-    return pickle.loads(np.asarray(multihost_utils.broadcast_one_to_all(padded)).tobytes())
+    return gather_objects(obj if is_main() else None)[0]
 
 
 def gather_objects(obj: Any) -> list[Any]:
