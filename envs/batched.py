@@ -95,22 +95,26 @@ class BatchedEnv:
         stream, key = jax.vmap(jax.random.split, out_axes=1)(rng)
         return jax.vmap(self.env.reset)(key), stream
 
+    def _pick_fresh(self, mask: jax.Array, rng: jax.Array, stepped: State) -> tuple[State, jax.Array]:
+        """``stepped`` with the robots of `mask` replaced by fresh episodes (`_fresh` of their
+        streams), and the streams; the resets are computed only on a step where some robot
+        needs one (``lax.cond``: most steps of an episode end none, and a reset costs about half
+        a physics step of every robot), with the same result as computing them every step."""
+
+        def reset(_):
+            fresh, stream = self._fresh(rng)
+            return _pick(mask, fresh, stepped), jnp.where(mask[:, None], stream, rng)
+
+        return jax.lax.cond(jnp.any(mask), reset, lambda _: (stepped, rng), None)
+
     def _step(self, state: BatchState, action: jax.Array) -> tuple[BatchState, StepResult]:
         stepped = jax.vmap(self.env.step)(state.env, action)
         steps = state.steps + 1
         terminated = stepped.done > 0.5
         truncated = (steps >= self.max_episode_steps) & ~terminated
         ended = terminated | truncated
-        fresh, stream = self._fresh(state.rng)
-
-        def pick(mask: jax.Array, a: Any, b: Any) -> Any:
-            return jax.tree_util.tree_map(
-                lambda x, y: jnp.where(mask.reshape(-1, *([1] * (x.ndim - 1))), x, y), a, b
-            )
-
         if self.autoreset == "same_step":
-            env_state = pick(ended, fresh, stepped)
-            rng = jnp.where(ended[:, None], stream, state.rng)
+            env_state, rng = self._pick_fresh(ended, state.rng, stepped)
             result = StepResult(
                 obs=env_state.obs,
                 reward=stepped.reward,
@@ -123,8 +127,7 @@ class BatchedEnv:
             return new, result
         # next_step: robots flagged last call are reset now, the others step
         resetting = state.needs_reset
-        env_state = pick(resetting, fresh, stepped)
-        rng = jnp.where(resetting[:, None], stream, state.rng)
+        env_state, rng = self._pick_fresh(resetting, state.rng, stepped)
         terminated = terminated & ~resetting
         truncated = truncated & ~resetting
         result = StepResult(
@@ -133,7 +136,12 @@ class BatchedEnv:
             terminated=terminated,
             truncated=truncated,
             final_obs=env_state.obs,
-            metrics=pick(resetting, fresh.metrics, stepped.metrics),
+            metrics=env_state.metrics,
         )
         new = BatchState(env_state, jnp.where(resetting, 0, steps), rng, terminated | truncated)
         return new, result
+
+
+def _pick(mask: jax.Array, a: Any, b: Any) -> Any:
+    """`a` where `mask` (batch,), else `b`, leaf by leaf."""
+    return jax.tree_util.tree_map(lambda x, y: jnp.where(mask.reshape(-1, *([1] * (x.ndim - 1))), x, y), a, b)

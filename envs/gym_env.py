@@ -53,7 +53,6 @@ from hexapod_mjx.controllers import residual
 from hexapod_mjx.envs.batched import BatchedEnv
 from hexapod_mjx.envs.hexapod_env import HexapodEnv
 from hexapod_mjx.envs.task import TASKS, TaskParams
-from hexapod_mjx.mjx_import import mjx
 
 ACTION_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
 MAX_SEED = 2**31  # JAX seeds are taken as int32 (the same with and without jax_enable_x64)
@@ -250,7 +249,7 @@ class HexapodGymEnv(gymnasium.Env):
         model = self._env.sim.mj_model
         if self._renderer is None:
             self._renderer = mujoco.Renderer(model, self.render_height, self.render_width)
-        data = mjx.get_data(model, self._state.pipeline_state.data)
+        data = self._env.sim.mj_data(self._state.pipeline_state, None)
         self.camera.lookat[:] = data.xpos[self._env.sim.torso_id]
         self._renderer.update_scene(data, camera=self.camera)
         return self._renderer.render()

@@ -68,6 +68,8 @@ class HexapodEnv(Env):
         ``task_params.randomize``.
       terrain: replaces ``ctrl.robot.terrain`` (flat, heightfield, steps), or None.
       dtype: jnp.float32 (default) or jnp.float64.
+      engine: the physics engine, ``"mjx"`` (default) or ``"mujoco"`` (`sim.HexapodSim`).
+      threads: the ``"mujoco"`` engine's worker threads (default: this process's cores).
     """
 
     def __init__(
@@ -77,6 +79,8 @@ class HexapodEnv(Env):
         randomization: randomize.RandomizationParams | None = None,
         terrain: TerrainParams | None = None,
         dtype: Any = jnp.float32,
+        engine: str = "mjx",
+        threads: int | None = None,
     ):
         self.task = task_params or task.TaskParams()
         ctrl = ctrl or walking.WalkingController()
@@ -84,7 +88,7 @@ class HexapodEnv(Env):
             ctrl = dataclasses.replace(ctrl, robot=ctrl.robot.replace(terrain=terrain))
         self.ctrl = ctrl
         self.randomization = randomization or randomize.RandomizationParams()
-        self.sim = HexapodSim(ctrl.robot, dtype)
+        self.sim = HexapodSim(ctrl.robot, dtype, engine, threads)
         self.dtype = self.sim.dtype
         robot = ctrl.robot
         self.dt = robot.sim.ctrl_dt
@@ -109,7 +113,7 @@ class HexapodEnv(Env):
 
     @property
     def backend(self) -> str:
-        return "mjx"
+        return self.sim.engine.name
 
     # --- reset -----------------------------------------------------------------------------------
     def reset(self, rng: jax.Array) -> State:
@@ -135,7 +139,7 @@ class HexapodEnv(Env):
             "last_action": zeros_a,
             "prev_joint": r.joint_angle,
             "prev_motor": r.motor_angle,
-            "prev_feet": sim_state.data.geom_xpos[self.foot_geoms],
+            "prev_feet": self.sim.foot_positions(sim_state.data),
             "rng": k_next,
             "time": jnp.zeros((), self.dtype),
         }
@@ -224,7 +228,7 @@ class HexapodEnv(Env):
         metrics["action_nonfinite"] = nonfinite.astype(self.dtype)
         metrics["action_clipped"] = clipped.astype(self.dtype)
         metrics["speed"] = jnp.linalg.norm(quantities["velocity_body"])
-        motor_torque = new_sim.data.actuator_force[self.sim.actuator_ids]
+        motor_torque = self.sim.motor_torque(new_sim.data)
         metrics["power_w"] = jnp.sum(jnp.abs(motor_torque * rotor_velocity))
         metrics["electrical_power_w"] = electrical_power
         metrics["velocity_tracking_error_mps"] = jnp.linalg.norm(
@@ -235,7 +239,7 @@ class HexapodEnv(Env):
             last_action=action,
             prev_joint=r.joint_angle,
             prev_motor=r.motor_angle,
-            prev_feet=new_sim.data.geom_xpos[self.foot_geoms],
+            prev_feet=self.sim.foot_positions(new_sim.data),
             rng=rng,
             time=info["time"] + self.dt,
         )
@@ -278,10 +282,10 @@ class HexapodEnv(Env):
         data, r = sim_state.data, sim_state.readings
         quat = data.qpos[3:7]
         yaw = yaw_from_quat(quat)
-        rot = data.xmat[self.sim.torso_id]
+        rot = self.sim.torso_rotation(data)
         angular_world = rot @ data.qvel[3:6]  # free-joint angular velocity is in the body frame
         velocity_body = task.rotate_to_body(data.qvel[:2], yaw)
-        feet = data.geom_xpos[self.foot_geoms]
+        feet = self.sim.foot_positions(data)
         foot_velocity = (feet[:, :2] - info["prev_feet"][:, :2]) / self.dt
         foot_contact = self.sim.foot_contact(data).astype(self.dtype)
         height = data.qpos[2]

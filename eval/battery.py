@@ -389,16 +389,18 @@ def run_group(
     seed: int,
     log: Callable[[str], None] = lambda _: None,
     policy: ResidualPolicy | None = None,
+    engine: str = "mjx",
 ) -> dict[str, ScenarioResult]:
     """Runs scenarios that share one floor in one batch (one compiled program); `policy`: a
-    residual policy on top of `ctrl` (`eval.walk.closed_loop_scan`)."""
+    residual policy on top of `ctrl` (`eval.walk.closed_loop_scan`); `engine`: the simulator's
+    (`sim.HexapodSim`)."""
     terrain, name = group[0].terrain, group[0].group
     if any(s.group != name for s in group):
         raise ValueError("run_group: every scenario of a group must share its terrain and controller")
     robot = ctrl.robot if terrain == "flat" else ctrl.robot.replace(terrain=TERRAINS[terrain])
     joint = dataclasses.replace(ctrl.joint, feedforward=ctrl.joint.feedforward and group[0].feedforward)
     ctrl = dataclasses.replace(ctrl, robot=robot, joint=joint)
-    sim = HexapodSim(robot)
+    sim = HexapodSim(robot, engine=engine)
     n, dt = size.robots, robot.sim.ctrl_dt
     ticks = int(round(size.seconds / dt))
     per_robot = [scenario_variation(sim, s) for s in group for _ in range(n)]
@@ -448,6 +450,7 @@ def run_battery(
     seed: int = SEED,
     log: Callable[[str], None] = lambda _: None,
     policy: ResidualPolicy | None = None,
+    engine: str = "mjx",
 ) -> tuple[dict[str, ScenarioResult], dict[str, Any]]:
     """Every scenario of `scenarios(size)` for one controller (with a residual `policy` on top,
     or None), grouped by floor, plus the C MuJoCo sim-to-sim walk; returns {scenario: result}
@@ -461,7 +464,7 @@ def run_battery(
     results: dict[str, ScenarioResult] = {}
     for name, group in groups.items():
         start = time.perf_counter()
-        results.update(run_group(ctrl, group, size, seed, log, policy))
+        results.update(run_group(ctrl, group, size, seed, log, policy, engine))
         timings[f"group_{name}_s"] = time.perf_counter() - start
     start = time.perf_counter()
     flat = groups["flat"]

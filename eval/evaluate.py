@@ -94,8 +94,10 @@ def evaluate(
     seed: int = battery.SEED,
     log: Callable[[str], None] = lambda _: None,
     split: bool = False,
+    engine: str = "mjx",
 ) -> Evaluation:
-    """Runs the battery for every available controller of `names`, in order.
+    """Runs the battery for every available controller of `names`, in order, the batch
+    simulator on `engine` (`sim.HexapodSim`; the runtime controller runs its own C MuJoCo).
 
     `split`: in a run of several processes (``hexapod --processes N eval``, `scaleout`) every
     process calls it and the available controllers are dealt out in turn, the k-th to process
@@ -133,7 +135,7 @@ def evaluate(
             results[name], parts = _run_runtime(size, seed, log)
         else:
             policy = found[1] if name == "residual" else shared
-            results[name], parts = battery.run_battery(ctrl, size, seed, log, policy)
+            results[name], parts = battery.run_battery(ctrl, size, seed, log, policy, engine)
         timings[name] = {**parts, "total_s": time.perf_counter() - start}
     if split and where.world_size > 1:
         scaleout.barrier()  # the processes that finish first wait without CPU

@@ -320,9 +320,19 @@ def closed_loop_scan(
             (op.kind, None if op.constant is None else np.shape(op.constant), op.alpha) for op in policy.ops
         )
         structure = (kinds, policy.scales)
-    # the standing pose only sets the model's home keyframe, which stepping does not read
-    model = dataclasses.replace(sim.params, pose=PoseParams())
-    key = (model, jnp.dtype(sim.dtype).name, jax.tree_util.tree_structure(ctrl), structure, force is None)
+    # The standing pose only sets the model's home keyframe and reference pose, which MJX's float32
+    # stepping does not see; the C engine steps in float64, where the constants MuJoCo derives
+    # at the reference pose differ by round-off (1e-11) between poses, so its programs are per robot.
+    model = sim.params if sim.engine.name == "mujoco" else dataclasses.replace(sim.params, pose=PoseParams())
+    engine = (sim.engine.name, getattr(sim.engine, "threads", None))
+    key = (
+        model,
+        engine,
+        jnp.dtype(sim.dtype).name,
+        jax.tree_util.tree_structure(ctrl),
+        structure,
+        force is None,
+    )
     run = _PROGRAMS.get(key)
     if run is None:
         run = _closed_loop_program(sim, policy)
@@ -364,13 +374,13 @@ def _closed_loop_program(sim: HexapodSim, policy_template):
             saturated=state.readings.current_saturated | state.diverged,
             base_velocity=data.qvel[:6],
             joints=data.qpos[7:],
-            com=data.subtree_com[sim.torso_id],
-            feet=data.geom_xpos[sim.foot_geoms],
+            com=sim.torso_subtree_com(data),
+            feet=sim.foot_positions(data),
             foot_contact=sim.foot_contact(data),
             stance_weight=info.stance_weight,
             motor_current=state.readings.motor_current,
             motor_velocity=data.qvel[sim.rotor_dof],
-            motor_torque=data.actuator_force[sim.actuator_ids],
+            motor_torque=sim.motor_torque(data),
             spring_deflection=sim.spring_deflection(state),
             diverged=state.diverged,
         )

@@ -24,6 +24,7 @@ IMU_SITE = "imu"
 GYRO_SENSOR = "gyro"
 ACCELEROMETER_SENSOR = "accelerometer"
 HOME_KEY = "home"
+CONTACT_DISTANCE = 1e-3  # m: a foot closer than this to the ground is in contact (`HexapodSim.foot_contact`)
 
 
 def link_joint(leg: str, j: int) -> str:

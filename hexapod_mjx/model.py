@@ -405,6 +405,10 @@ def model_indices(m: mujoco.MjModel) -> ModelIndices:
     )
 
 
+# The model arrays a robot's `sim.PhysicsVariation` replaces (domain randomization), MuJoCo's names.
+VARIED_FIELDS = ("pair_friction", "body_mass", "body_inertia", "body_ipos", "tendon_stiffness")
+
+
 def build_model(params: HexapodParams | None = None) -> mujoco.MjModel:
     """Compiles the hexapod MJCF into a C MuJoCo model."""
     return mujoco.MjModel.from_xml_string(hexapod_mjcf(params))

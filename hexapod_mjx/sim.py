@@ -9,6 +9,12 @@ accelerometer and roll/pitch with configurable noise.
 
 An environment whose physics turns non-finite keeps its last finite state and is flagged in
 `SimState.diverged`; NaN never reaches the readings.
+
+Two engines step the physics behind the same interface (``engine=``): ``"mjx"``
+(`hexapod_mjx.engine_mjx`, jit-, vmap- and grad-safe, on any JAX backend) and ``"mujoco"``
+(`hexapod_mjx.engine_mujoco`: C MuJoCo in float64 on MuJoCo's thread pool, several times MJX's
+throughput on a CPU, no gradients). Everything else here (actuation, sensors, divergence) is one
+code for both.
 """
 
 from __future__ import annotations
@@ -24,11 +30,51 @@ from flax import struct
 
 from hexapod_mjx import actuation, sensors
 from hexapod_mjx import constants as C
-from hexapod_mjx.mjx_import import mjx
-from hexapod_mjx.model import build_model, model_indices
-from hexapod_mjx.params import HexapodParams
+from hexapod_mjx.engine_mjx import MjxEngine, cast_floats
+from hexapod_mjx.model import VARIED_FIELDS, build_model, model_indices
+from hexapod_mjx.params import HexapodParams, param
 
-CONTACT_DISTANCE = 1e-3  # m: a foot closer than this to the ground is in contact (`foot_contact`)
+CONTACT_DISTANCE = C.CONTACT_DISTANCE
+ENGINES = ("mjx", "mujoco")
+ENGINE_CHOICES = ("auto", *ENGINES)
+__all__ = [
+    "ENGINES",
+    "HexapodSim",
+    "PhysicsVariation",
+    "Readings",
+    "SimState",
+    "cast_floats",
+    "resolve_engine",
+]
+
+
+def engine_param() -> Any:
+    """The ``engine`` field of a run's settings (`TuneConfig`, `TrainConfig`): one of
+    `ENGINE_CHOICES`, default ``"auto"`` (`resolve_engine`)."""
+    return param(
+        "auto",
+        unit="",
+        choices=ENGINE_CHOICES,
+        source="chosen",
+        why="physics engine (`sim.resolve_engine`: auto is C MuJoCo on a CPU, else MJX)",
+    )
+
+
+def resolve_engine(engine: str = "auto", gradients: bool = False) -> str:
+    """The engine a run steps: `engine` when it names one; ``"auto"``: MJX where the run needs
+    gradients or JAX runs on an accelerator, else (a CPU) the C MuJoCo engine, measured the
+    faster there (docs/BENCHMARKS.md, "The C MuJoCo engine").
+
+    Raises:
+      ValueError: an unknown name, or ``"mujoco"`` for a run that needs gradients.
+    """
+    if engine not in ENGINE_CHOICES:
+        raise ValueError(f"engine = {engine!r}; allowed: one of {ENGINE_CHOICES}")
+    if engine == "auto":
+        return "mjx" if gradients or jax.default_backend() != "cpu" else "mujoco"
+    if gradients and engine == "mujoco":
+        raise ValueError("engine = 'mujoco' has no gradients; allowed for a gradient method: 'mjx' or 'auto'")
+    return engine
 
 
 @struct.dataclass
@@ -69,7 +115,7 @@ class SimState:
     """Simulation state. Batched (`reset`, `step`): every field has a leading batch axis;
     single robot (`init_one`, `step_one`): none."""
 
-    data: mjx.Data
+    data: Any  # the engine's: mjx.Data (engine "mjx") or engine_mujoco.CData (engine "mujoco")
     command_history: jax.Array  # (history, 18) commanded currents per substep, newest last
     rng: jax.Array  # (2,) PRNG key for sensor noise
     diverged: jax.Array  # () True once the physics went non-finite (state then frozen)
@@ -102,27 +148,26 @@ def yaw_from_quat(quat: jax.Array, xp: Any = jnp) -> jax.Array:
     return xp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
-def cast_floats(tree, dtype):
-    """Casts every floating leaf (jax or numpy; numpy stays numpy, as MJX keeps some static): keeps
-    scan carries at one dtype when jax_enable_x64 promotes intermediate results."""
-
-    def cast(x):
-        if isinstance(x, (jax.Array, np.ndarray)) and jnp.issubdtype(x.dtype, jnp.floating):
-            return x.astype(dtype)
-        return x
-
-    return jax.tree_util.tree_map(cast, tree)
-
-
 class HexapodSim:
     """The batched hexapod simulator. Build once; `reset` and `step` are jitted.
 
     Args:
       params: the robot; defaults to `HexapodParams()`.
       dtype: jnp.float32 (default) or jnp.float64 (needs `jax_enable_x64`).
+      engine: ``"mjx"`` (default) or ``"mujoco"`` (module docstring).
+      threads: the ``"mujoco"`` engine's worker threads (default: this process's share of the
+        machine's cores, `engine_mujoco.default_threads`).
     """
 
-    def __init__(self, params: HexapodParams | None = None, dtype=jnp.float32):
+    def __init__(
+        self,
+        params: HexapodParams | None = None,
+        dtype=jnp.float32,
+        engine: str = "mjx",
+        threads: int | None = None,
+    ):
+        if engine not in ENGINES:
+            raise ValueError(f"HexapodSim.engine = {engine!r}; allowed: one of {ENGINES}")
         self.params = params or HexapodParams()
         dtype = jnp.dtype(dtype)
         if dtype not in (jnp.dtype(jnp.float32), jnp.dtype(jnp.float64)):
@@ -134,7 +179,12 @@ class HexapodSim:
             )
         self.dtype = dtype
         self.mj_model = build_model(self.params)
-        self.mjx_model = cast_floats(mjx.put_model(self.mj_model), dtype)
+        if engine == "mujoco":
+            from hexapod_mjx.engine_mujoco import MujocoEngine
+
+            self.engine = MujocoEngine(self.params, dtype, threads)
+        else:
+            self.engine = MjxEngine(self.params, dtype)
         m = self.mj_model
         (
             self.link_qpos,
@@ -154,31 +204,27 @@ class HexapodSim:
         self._reset_jit = jax.jit(self._reset, static_argnames="batch")
         self.step = jax.jit(self._step)
 
+    @property
+    def differentiable(self) -> bool:
+        """Whether ``jax.grad`` goes through `step` (the MJX engine; not the C one)."""
+        return self.engine.differentiable
+
     def nominal_variation(self) -> PhysicsVariation:
         """The physical parameters of the model as built (no randomization)."""
-        m, dt = self.mjx_model, self.dtype
+        dt = self.dtype
+        arrays = dict(zip(VARIED_FIELDS, self.engine.nominal_model(), strict=True))
         return PhysicsVariation(
-            pair_friction=m.pair_friction,
-            body_mass=m.body_mass,
-            body_inertia=m.body_inertia,
-            body_ipos=m.body_ipos,
-            tendon_stiffness=m.tendon_stiffness,
+            **{name: jnp.asarray(a, dt) for name, a in arrays.items()},
             torque_constant_scale=jnp.ones((), dt),
             delay=jnp.asarray(self.params.actuator.delay, dt),
             noise_scale=jnp.ones((), dt),
             encoder_step_scale=jnp.ones((), dt),
         )
 
-    def model_for(self, variation: PhysicsVariation) -> mjx.Model:
-        """The MJX model with one robot's varied arrays (traced fields are fine: vmap, grad)."""
-        v = variation
-        return self.mjx_model.replace(
-            pair_friction=v.pair_friction,
-            body_mass=v.body_mass,
-            body_inertia=v.body_inertia,
-            body_ipos=v.body_ipos,
-            tendon_stiffness=v.tendon_stiffness,
-        )
+    def model_for(self, variation: PhysicsVariation) -> Any:
+        """The engine's model of one robot with its varied arrays (MJX: an `mjx.Model`, traced
+        fields are fine: vmap, grad)."""
+        return self.engine.model_for(variation)
 
     # --- reset -------------------------------------------------------------------------------
     def init_one(
@@ -188,9 +234,7 @@ class HexapodSim:
         or at `qpos` (nq,); sensors read the initial pose."""
         variation = self.nominal_variation() if variation is None else variation
         model = self.model_for(variation)
-        data = cast_floats(mjx.make_data(model), self.dtype)
-        data = data.replace(qpos=jnp.asarray(self.home_qpos if qpos is None else qpos, self.dtype))
-        data = cast_floats(mjx.forward(model, data), self.dtype)
+        data = self.engine.init(model, jnp.asarray(self.home_qpos if qpos is None else qpos, self.dtype))
         key, noise_key = jax.random.split(rng)
         zeros = jnp.zeros((C.NUM_JOINTS,), self.dtype)
         return SimState(
@@ -246,9 +290,7 @@ class HexapodSim:
             history, out = actuation.actuation_substep(
                 history, command, data.qvel[self.rotor_dof], delay, act, jnp
             )
-            ctrl = data.ctrl.at[self.actuator_ids].set(out.torque)
-            # Cast back: under jax_enable_x64 MJX promotes some float32 arrays to float64.
-            data = cast_floats(mjx.step(model, data.replace(ctrl=ctrl)), self.dtype)
+            data = self.engine.step(model, data, out.torque)
             return (data, history), (out.current, out.saturated)
 
         (new_data, history), (current, saturated) = jax.lax.scan(
@@ -276,14 +318,15 @@ class HexapodSim:
         return jax.vmap(self.step_one)(state, motor_current)
 
     # --- sensors -----------------------------------------------------------------------------
-    def _readings(self, data: mjx.Data, rng: jax.Array, current, saturated, variation) -> Readings:
+    def _readings(self, data: Any, rng: jax.Array, current, saturated, variation) -> Readings:
         sp = self.params.sensor
         k_gyro, k_acc, k_rp = jax.random.split(rng, 3)
         coarse, noise = variation.encoder_step_scale, variation.noise_scale
         motor_counts = sp.motor_encoder_counts * self.params.actuator.gear_ratio / coarse
-        gyro = data.sensordata[self.gyro_adr : self.gyro_adr + 3]
-        accel = data.sensordata[self.accel_adr : self.accel_adr + 3]
-        roll_pitch = roll_pitch_from_quat(data.xquat[self.torso_id])
+        sensordata = self.engine.sensordata(data)
+        gyro = sensordata[self.gyro_adr : self.gyro_adr + 3]
+        accel = sensordata[self.accel_adr : self.accel_adr + 3]
+        roll_pitch = roll_pitch_from_quat(self.engine.torso_quat(data))
         return Readings(
             joint_angle=quantize(data.qpos[self.link_qpos], sp.joint_encoder_counts / coarse),
             motor_angle=quantize(data.qpos[self.rotor_qpos], motor_counts),
@@ -305,16 +348,34 @@ class HexapodSim:
         phi = state.data.qpos[..., self.rotor_qpos].reshape(*lead, C.NUM_LEGS, 3)
         return (q_sea - phi).reshape(*lead, C.NUM_JOINTS)
 
-    def foot_contact(self, data: mjx.Data) -> jax.Array:
+    def foot_contact(self, data: Any) -> jax.Array:
         """True foot contacts (6,) of one robot's data: a foot closer than `CONTACT_DISTANCE` to
         the ground (the simulator's truth; the controller estimates contact from spring
         deflection instead, thesis 6.2.3)."""
-        contact = data._impl.contact if hasattr(data, "_impl") else data.contact  # MJX 3.17 moved it
-        near = (contact.dist < CONTACT_DISTANCE)[:, None]
-        touches = (contact.geom[:, :, None] == self.foot_geoms[None, None, :]).any(axis=1) & near
-        return jnp.any(touches, axis=0)
+        return self.engine.foot_contact(data)
 
-    def mj_data(self, state: SimState, index: int = 0) -> mujoco.MjData:
-        """One environment's state as a C MuJoCo MjData (for inspection and comparison)."""
-        one = jax.tree_util.tree_map(lambda x: x[index], state.data)
-        return mjx.get_data(self.mj_model, one)
+    def foot_positions(self, data: Any) -> jax.Array:
+        """The feet's positions (6, 3), world frame, of one robot's data."""
+        return self.engine.foot_positions(data)
+
+    def torso_quat(self, data: Any) -> jax.Array:
+        """The torso's orientation (4,) (w, x, y, z) of one robot's data."""
+        return self.engine.torso_quat(data)
+
+    def torso_rotation(self, data: Any) -> jax.Array:
+        """The torso's rotation matrix (3, 3), body to world, of one robot's data."""
+        return self.engine.torso_rotation(data)
+
+    def torso_subtree_com(self, data: Any) -> jax.Array:
+        """The robot's centre of mass (3,) (the torso's subtree) of one robot's data."""
+        return self.engine.torso_subtree_com(data)
+
+    def motor_torque(self, data: Any) -> jax.Array:
+        """The torques (18,) the motor actuators applied in the last physics substep (N m)."""
+        return self.engine.actuator_force(data)[self.actuator_ids]
+
+    def mj_data(self, state: SimState, index: int | None = 0) -> mujoco.MjData:
+        """One environment's state as a C MuJoCo MjData (for inspection and comparison); `index`
+        None: `state` is one robot's (unbatched)."""
+        one = state.data if index is None else jax.tree_util.tree_map(lambda x: x[index], state.data)
+        return self.engine.mj_data(one)

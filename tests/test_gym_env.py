@@ -254,3 +254,28 @@ def test_next_step_autoreset(venv):
     obs, reward, terminated, truncated, infos = venv.step(actions[0])
     assert np.all(infos["elapsed_steps"] == 1) and np.all(reward != 0.0) and infos["_alive"].all()
     np.testing.assert_allclose(obs["state"][:, -ACTIONS:], actions[0])
+
+
+def test_the_c_engine_is_a_constructor_argument(venv):
+    """``engine="mujoco"`` through gymnasium's kwargs: the same robots from the same seed, the
+    same observations to the engines' agreement after a few steps."""
+    c = gymnasium.make_vec(
+        "HexapodResidual-v0",
+        num_envs=N,
+        vectorization_mode="vector_entry_point",
+        episode_seconds=SHORT,
+        engine="mujoco",
+    )
+    try:
+        assert c.unwrapped.batched.env.backend == "mujoco" and venv.unwrapped.batched.env.backend == "mjx"
+        obs_c, _ = c.reset(seed=0)
+        obs_x, _ = venv.reset(seed=0)
+        zero = np.zeros((N, ACTIONS), np.float32)
+        for _ in range(3):
+            obs_c, reward_c, *_ = c.step(zero)
+            obs_x, reward_x, *_ = venv.step(zero)
+        for key in obs_x:
+            np.testing.assert_allclose(obs_c[key], obs_x[key], atol=0.05, err_msg=key)
+        np.testing.assert_allclose(reward_c, reward_x, rtol=0.05, atol=1e-3)
+    finally:
+        c.close()

@@ -17,6 +17,7 @@ from typing import Any
 from hexapod_mjx.controllers import residual
 from hexapod_mjx.envs.task import RewardScales, TaskParams
 from hexapod_mjx.params import Validated, param
+from hexapod_mjx.sim import engine_param
 
 
 def _choice(default: Any, choices: tuple, why: str) -> Any:
@@ -40,6 +41,7 @@ class TrainConfig(Validated):
     num_steps_per_env: int = param(
         24, unit="-", lo=1, hi=1000, source="rsl_rl", why="rollout length per iteration"
     )
+    engine: str = engine_param()
     episode_seconds: float = param(
         TaskParams().episode_seconds,
         unit="s",

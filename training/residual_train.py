@@ -50,6 +50,7 @@ from hexapod_mjx.envs.hexapod_env import HexapodEnv
 from hexapod_mjx.envs.rsl_rl_env import RslRlVecEnv
 from hexapod_mjx.envs.task import TaskParams
 from hexapod_mjx.params import from_dict, to_dict
+from hexapod_mjx.sim import resolve_engine
 from hexapod_mjx.training.residual_config import TrainConfig, rsl_rl_config
 from hexapod_mjx.training.tune import run_metadata
 
@@ -96,7 +97,7 @@ def make_env(
     several processes this process's share of it (`process_envs`, `process_seed`). `num_envs`:
     that many robots instead, seeded with ``cfg.seed`` (a benchmark's batch)."""
     base = controller or controller_config.default_controller()
-    env = HexapodEnv(task_params(cfg), ctrl=base.controller)
+    env = HexapodEnv(task_params(cfg), ctrl=base.controller, engine=resolve_engine(cfg.engine))
     if num_envs is not None:
         return RslRlVecEnv(env, num_envs=num_envs, seed=cfg.seed)
     return RslRlVecEnv(env, num_envs=process_envs(cfg), seed=process_seed(cfg))
@@ -450,7 +451,8 @@ def stored_config(run_dir: str | Path) -> TrainConfig:
         train on today's defaults for it, which that run did not use.
     """
     meta_path = Path(run_dir) / META
-    config = json.loads(meta_path.read_text())["config"]
+    # a run from before the engine setting stepped MJX: it resumes on MJX
+    config = {"engine": "mjx", **json.loads(meta_path.read_text())["config"]}
     missing = sorted({f.name for f in dataclasses.fields(TrainConfig)} - set(config))
     if missing:
         raise ValueError(

@@ -46,7 +46,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from hexapod_mjx import provenance, scaleout
 from hexapod_mjx.controllers import config as controller_config
 from hexapod_mjx.params import Validated, from_dict, param, to_dict
-from hexapod_mjx.sim import HexapodSim
+from hexapod_mjx.sim import HexapodSim, engine_param, resolve_engine
 from hexapod_mjx.training import optimizers as opt
 from hexapod_mjx.training.objective import (
     Objective,
@@ -91,12 +91,17 @@ class TuneConfig(Validated):
     dtype: str = param(
         "float32", unit="", choices=("float32", "float64"), source="chosen", why="rollout precision"
     )
+    engine: str = engine_param()
     rollout: RolloutConfig = dataclasses.field(default_factory=RolloutConfig)
     weights: ObjectiveWeights = dataclasses.field(default_factory=ObjectiveWeights)
 
     def _check_relations(self) -> None:
         if self.method == "es" and self.population % 2:
             raise ValueError(f"TuneConfig.population = {self.population}; es needs an even population")
+        if self.method == "grad" and self.engine == "mujoco":
+            raise ValueError(
+                "TuneConfig.engine = 'mujoco' has no gradients; allowed with method 'grad': 'mjx' or 'auto'"
+            )
 
 
 def robots_per_generation(config: TuneConfig) -> int:
@@ -130,7 +135,8 @@ class Tuner:
         self.config = config
         self.space = space or TuningSpace()
         dtype = jnp.float64 if config.dtype == "float64" else jnp.float32
-        self.sim = HexapodSim(self.space.base.robot, dtype)
+        engine = resolve_engine(config.engine, gradients=config.method == "grad")
+        self.sim = HexapodSim(self.space.base.robot, dtype, engine)
         self.objective = Objective(self.sim, self.space, config.weights, config.rollout)
         self.devices = list(devices or jax.local_devices())
         self.processes = jax.process_count()
@@ -370,7 +376,8 @@ def load_checkpoint(run_dir: Path) -> tuple[TuneConfig, dict, list, list[np.ndar
         raise ValueError(
             f"{meta_path}: schema {meta.get('schema')!r}; this version reads {CHECKPOINT_SCHEMA}"
         )
-    config = from_dict(TuneConfig, meta["config"])
+    # a run from before the engine setting stepped MJX: it resumes on MJX, exactly
+    config = from_dict(TuneConfig, {"engine": "mjx", **meta["config"]})
     history = json.loads((run_dir / "history.json").read_text())
     with np.load(run_dir / "state.npz") as z:
         leaves = [z[f"arr_{i}"] for i in range(len(z.files))]

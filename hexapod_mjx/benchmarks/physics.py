@@ -42,8 +42,14 @@ everything above): the closed loop and the raw MJX step at ``closed_loop_batch``
 in turns, side by side in the same run: one process simulating the whole batch while the
 others wait, then every process simulating its 1/N share at once (wall clock from a barrier to
 a barrier, so the slowest process counts); ``closed_loop_scaling`` and ``mjx_scaling`` are
-all processes / one process. `mujoco.rollout` gives the CPU reference the same way with
-threads: one thread, then all `os.cpu_count()` threads (``native_rollout_scaling``).
+all processes / one process. The closed loop runs again on the C MuJoCo engine
+(``closed_loop_mujoco``: alone, process 0 on every core's thread; shared, each process on its
+share of the cores): ``engine_mujoco_closed_loop_steps_per_s`` and
+``engine_mjx_closed_loop_steps_per_s`` are each engine's better configuration on every core and
+``engine_ratio_mujoco_to_mjx`` their ratio, same run; the training env's step is timed on both
+engines too (``engine_mujoco_env_steps_per_s``, ``engine_env_ratio_mujoco_to_mjx``).
+`mujoco.rollout` gives the CPU reference the same way with threads: one thread, then all
+`os.cpu_count()` threads (``native_rollout_scaling``).
 """
 
 from __future__ import annotations
@@ -271,7 +277,7 @@ def _closed_loop_steps_per_s(
     }
 
 
-def env_steps_per_s(batch: int, seconds: float) -> dict[str, float]:
+def env_steps_per_s(batch: int, seconds: float, engine: str = "mjx") -> dict[str, float]:
     """Throughput of the training env's step: `RslRlVecEnv.step` over the residual task on the
     tuned gait (`residual_train.make_env`: observations, rewards, randomization, pushes,
     autoreset, the tensors to torch), zero residual actions, one Python call per control step
@@ -282,7 +288,7 @@ def env_steps_per_s(batch: int, seconds: float) -> dict[str, float]:
     from hexapod_mjx.training import residual_train
     from hexapod_mjx.training.residual_config import TrainConfig
 
-    env = residual_train.make_env(TrainConfig(), num_envs=batch)
+    env = residual_train.make_env(TrainConfig(engine=engine), num_envs=batch)
     actions = torch.zeros(batch, env.num_actions)
     t0 = time.perf_counter()
     env.step(actions)  # warm-up, includes the compile
@@ -374,11 +380,25 @@ def scaling_rows(
     say(f"scaling: compiling the closed loop and MJX at batch {batch} and at {n} x {share}")
     loop_one = _closed_loop_call(ctrl, sim, batch, ticks) if main else None
     loop_share = _closed_loop_call(ctrl, sim, share, ticks) if n > 1 else loop_one
+    # the C engine: alone, process 0 steps on every core; shared, each process on its share
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    c_one = (
+        _closed_loop_call(ctrl, HexapodSim(params, engine="mujoco", threads=cores), batch, ticks)
+        if main
+        else None
+    )
+    c_share = (
+        _closed_loop_call(ctrl, HexapodSim(params, engine="mujoco", threads=max(1, cores // n)), share, ticks)
+        if n > 1
+        else c_one
+    )
     mjx_one = _mjx_call(m, batch, horizon) if main else None
     mjx_share = _mjx_call(m, share, horizon) if n > 1 else mjx_one
     per_robot = ticks * sim.n_substeps
     say(f"scaling: closed loop, 1 process vs {n}, {repeats} times")
     loop = _one_and_all(loop_one, loop_share, batch * per_robot, share * per_robot, seconds, repeats)
+    say(f"scaling: closed loop on the C MuJoCo engine, 1 process vs {n}, {repeats} times")
+    c_loop = _one_and_all(c_one, c_share, batch * per_robot, share * per_robot, seconds, repeats)
     say(f"scaling: MJX step, 1 process vs {n}, {repeats} times")
     raw = _one_and_all(mjx_one, mjx_share, batch * horizon, share * horizon, seconds, repeats)
     if not main:
@@ -397,6 +417,11 @@ def scaling_rows(
         "batch_per_process": share,
         "repeats": repeats,
         "closed_loop": loop,
+        "closed_loop_mujoco": {
+            **c_loop,
+            "threads_one_process": cores,
+            "threads_per_process": max(1, cores // n),
+        },
         "mjx": raw,
         "native_rollout": {
             "threads": threads,
@@ -404,6 +429,27 @@ def scaling_rows(
             "all_threads_steps_per_s": [round(v, 1) for v in all_threads],
             "scaling": ratio(float(np.mean(all_threads)), float(np.mean(one_thread))),
         },
+    }
+
+
+def engine_rows(scaling: dict[str, Any], env: dict[str, float], env_c: dict[str, float]) -> dict[str, Any]:
+    """The two engines side by side, same run: each one's closed loop on every core (its better
+    configuration of the scaling rows: one process, or every process on its share; physics
+    env-steps/s), ``engine_ratio_mujoco_to_mjx`` (C over MJX) and the training env's step on
+    each (one process)."""
+    best = {
+        name: max(
+            float(np.mean(scaling[row]["one_process_steps_per_s"])),
+            float(np.mean(scaling[row]["all_processes_steps_per_s"])),
+        )
+        for name, row in (("mjx", "closed_loop"), ("mujoco", "closed_loop_mujoco"))
+    }
+    return {
+        "engine_mujoco_closed_loop_steps_per_s": round(best["mujoco"], 1),
+        "engine_mjx_closed_loop_steps_per_s": round(best["mjx"], 1),
+        "engine_ratio_mujoco_to_mjx": ratio(best["mujoco"], best["mjx"]),
+        "engine_mujoco_env_steps_per_s": round(env_c["physics_steps_per_s"], 1),
+        "engine_env_ratio_mujoco_to_mjx": ratio(env_c["physics_steps_per_s"], env["physics_steps_per_s"]),
     }
 
 
@@ -531,6 +577,9 @@ def run_benchmark(
       `controller_tick_us_jax_scan`, `controller_tick_us_numpy` (one robot), `env_steps_per_s`
       (the training env's step, `env_steps_per_s`: physics env-steps/s, comparable with
       `mjx_steps_per_s`), `env_control_steps_per_s`, `env_to_physics_ratio`, `processes`,
+      `engine_mujoco_closed_loop_steps_per_s`, `engine_mjx_closed_loop_steps_per_s`,
+      `engine_ratio_mujoco_to_mjx`, `engine_mujoco_env_steps_per_s`,
+      `engine_env_ratio_mujoco_to_mjx` (`engine_rows`),
       `closed_loop_scaling`, `mjx_scaling`, `native_rollout_scaling` and their rows in `scaling`
       (`scaling_rows`; {} on the run's processes other than 0), `peak_rss_mb`,
       `machine`, `versions`, `date`, `model`, `settings` and a few diagnostics.
@@ -604,6 +653,8 @@ def run_benchmark(
     tick_numpy = _controller_tick_us_numpy(ctrl, walk_sim, seconds, ticks)
     say(f"training env step (rsl-rl VecEnv, residual task), batch {best_batch}")
     env = env_steps_per_s(best_batch, seconds)
+    say(f"training env step on the C MuJoCo engine, batch {best_batch}")
+    env_c = env_steps_per_s(best_batch, seconds, engine="mujoco")
     scaleout.barrier()  # the other processes join here
     scaling = scaling_rows(params, scaleout.broadcast(best_batch), seconds, horizon, log=say)
 
@@ -638,6 +689,7 @@ def run_benchmark(
         "env_control_steps_per_s": round(env["control_steps_per_s"], 1),
         "env_to_physics_ratio": ratio(env["physics_steps_per_s"], mjx_best),
         "env_first_call_s": round(env["first_call_s"], 2),
+        **engine_rows(scaling, env, env_c),
         "processes": scaling["processes"],
         "closed_loop_scaling": scaling["closed_loop"]["scaling"],
         "mjx_scaling": scaling["mjx"]["scaling"],

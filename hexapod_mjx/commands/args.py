@@ -17,6 +17,17 @@ from typing import Any
 
 from hexapod_mjx import scaleout
 
+ENGINE_HELP = (
+    "physics engine: mjx (JAX, differentiable, any backend), mujoco (C MuJoCo on every core, "
+    "faster on a CPU) or auto: mujoco on a CPU, mjx on an accelerator (default: auto)"
+)
+
+
+def add_engine_argument(parser: argparse.ArgumentParser) -> None:
+    """``--engine auto|mjx|mujoco`` (`sim.resolve_engine`; the choices are spelled here so the
+    parser imports no JAX; a test keeps them equal to `sim.ENGINE_CHOICES`)."""
+    parser.add_argument("--engine", choices=("auto", "mjx", "mujoco"), default="auto", help=ENGINE_HELP)
+
 
 def batch_sizes_arg(text: str) -> tuple[int, ...]:
     """Parses ``"1,64,256"`` into (1, 64, 256); argparse reports errors under the option name."""

@@ -3,6 +3,7 @@ in turns, as JSON (`hexapod_mjx.benchmarks.scaling`).
 
     hexapod bench-scaling tune [--many N] [--generations 4] [--repeats 2] [--json FILE]
     hexapod bench-scaling train [--many N] [--iterations 6] [--repeats 2] [--json FILE]
+    hexapod bench-scaling tune|train --engines      (both physics engines, side by side)
 """
 
 from __future__ import annotations
@@ -32,6 +33,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--iterations", type=ranged_arg(int, 2, 100_000), default=6, metavar="I", help="train: per run"
     )
     parser.add_argument("--repeats", type=ranged_arg(int, 1, 100), default=2, metavar="R")
+    parser.add_argument(
+        "--engines",
+        action="store_true",
+        help="run each physics engine (mjx, mujoco) with 1 and N processes; report their ratio",
+    )
     parser.add_argument("--json", metavar="FILE", help="also write the results to FILE")
 
 
@@ -40,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
 
     many = args.many or max(2, scaleout.default_processes())
     try:
-        result = compare(args.workload, many, args.generations, args.iterations, args.repeats)
+        result = compare(args.workload, many, args.generations, args.iterations, args.repeats, args.engines)
     except subprocess.CalledProcessError as e:  # the run's own error is on stderr above
         print(f"hexapod bench-scaling: `{' '.join(e.cmd[1:])}` exited with {e.returncode}", file=sys.stderr)
         return e.returncode

@@ -24,7 +24,7 @@ import sys
 import time
 
 from hexapod_mjx import scaleout
-from hexapod_mjx.commands.args import ranged_arg, refuse
+from hexapod_mjx.commands.args import add_engine_argument, ranged_arg, refuse
 from hexapod_mjx.controllers.config import NAMED_CONTROLLERS
 
 # The names every command reads (thesis, tuned) and the two only an evaluation has.
@@ -87,6 +87,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="S",
         help="seconds of the nominal walk in walk.gif, 0.5-20 (default: 6)",
     )
+    add_engine_argument(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -110,7 +111,11 @@ def run(args: argparse.Namespace) -> int:
         size = battery.QUICK if args.quick else battery.FULL
         seed = battery.SEED if args.seed is None else args.seed
         log = (lambda m: print(f"[eval] {m}", flush=True)) if main else (lambda _m: None)
-        evaluation = evaluate.evaluate(args.controllers, size, seed, log=log, split=True)
+        from hexapod_mjx.sim import resolve_engine
+
+        engine = resolve_engine(args.engine)
+        log(f"engine: {engine}")
+        evaluation = evaluate.evaluate(args.controllers, size, seed, log=log, split=True, engine=engine)
         evaluation.timings["battery_s"] = time.perf_counter() - start
         if not evaluation.results:
             if main:

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from hexapod_mjx import scaleout
-from hexapod_mjx.commands.args import positive_float_arg, refuse, unit_fraction_arg
+from hexapod_mjx.commands.args import add_engine_argument, positive_float_arg, refuse, unit_fraction_arg
 
 DEFAULT_ROOT = Path("checkpoints")
 
@@ -43,6 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--resume", metavar="DIR", help="continue the run checkpointed in DIR")
     parser.add_argument("--eval-seconds", type=positive_float_arg, default=12.0, metavar="S")
     parser.add_argument("--no-eval", action="store_true", help="skip the held-out comparison")
+    add_engine_argument(parser)
     parser.add_argument(
         "--residual-gain",
         type=unit_fraction_arg,
@@ -113,7 +114,10 @@ def config_from_args(args: argparse.Namespace):
     from hexapod_mjx.training.residual_config import TrainConfig
 
     fields: dict[str, Any] = dict(
-        seed=args.seed, budget_minutes=args.budget_minutes, max_iterations=args.max_iterations
+        seed=args.seed,
+        budget_minutes=args.budget_minutes,
+        max_iterations=args.max_iterations,
+        engine=args.engine,
     )
     if args.num_envs is not None:
         fields["num_envs"] = args.num_envs

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from hexapod_mjx import scaleout
-from hexapod_mjx.commands.args import positive_float_arg, refuse, write_json_result
+from hexapod_mjx.commands.args import add_engine_argument, positive_float_arg, refuse, write_json_result
 from hexapod_mjx.commands.progress import Progress
 
 DEFAULT_ROOT = Path("checkpoints")
@@ -37,6 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--grad-seeds", type=int, default=None, metavar="N", help="robots per step (grad)")
     parser.add_argument("--rollout-seconds", type=positive_float_arg, default=None, metavar="S")
     parser.add_argument("--dtype", choices=("float32", "float64"), default="float32")
+    add_engine_argument(parser)  # grad steps MJX: auto resolves to it, mujoco is refused
     parser.add_argument(
         "--run-dir", metavar="DIR", help="checkpoint directory (default checkpoints/tune-...)"
     )
@@ -59,6 +60,7 @@ def config_from_args(args: argparse.Namespace):
         budget_minutes=args.budget_minutes,
         generations=args.generations,
         dtype=args.dtype,
+        engine=args.engine,
     )
     for name in ("population", "seeds", "grad_seeds"):
         if getattr(args, name) is not None:
@@ -105,7 +107,10 @@ def run(args: argparse.Namespace) -> int:
             except (ValueError, OSError) as e:  # no run there, or one this version cannot read
                 return refuse("tune", e)
         else:
-            config = config_from_args(args)
+            try:
+                config = config_from_args(args)
+            except ValueError as e:  # a field out of range, or a combination refused
+                return refuse("tune", e)
             run_dir = (
                 Path(args.run_dir) if args.run_dir else DEFAULT_ROOT / f"tune-{config.method}-s{config.seed}"
             )

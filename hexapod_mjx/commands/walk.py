@@ -1,9 +1,11 @@
-"""``hexapod walk`` (the main job): a batch of robots walks a controller in MJX; prints speed,
+"""``hexapod walk`` (the main job): a batch of robots walks a controller (C MuJoCo on a CPU, MJX
+on an accelerator: ``--engine``); prints speed,
 roll/pitch and falls as JSON and plots body height, roll, pitch and joint errors over time
 (thesis Figs. 7.7-7.8).
 
     hexapod walk [--params tuned|thesis|FILE] [--gait tripod|wave|ripple] [--speed M/S]
-        [--direction RAD] [--yaw-rate RAD/S] [--seconds S] [--batch N] [--json FILE] [--plot FILE]
+        [--direction RAD] [--yaw-rate RAD/S] [--seconds S] [--batch N] [--engine auto|mjx|mujoco]
+        [--json FILE] [--plot FILE]
 
 Exit status 0 when no robot fell, 1 when one did, 2 for a refused input.
 
@@ -19,7 +21,13 @@ import argparse
 import time
 
 from hexapod_mjx import scaleout
-from hexapod_mjx.commands.args import batch_sizes_arg, positive_float_arg, refuse, write_json_result
+from hexapod_mjx.commands.args import (
+    add_engine_argument,
+    batch_sizes_arg,
+    positive_float_arg,
+    refuse,
+    write_json_result,
+)
 from hexapod_mjx.commands.progress import Progress
 
 
@@ -66,6 +74,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="stance force sharing: eq. 4.24 weighted pseudo-inverse, or friction-cone aware "
         "(default: the set's, weighted)",
     )
+    add_engine_argument(parser)
     parser.add_argument("--json", metavar="FILE", help="also write the metrics to FILE")
     parser.add_argument(
         "--plot", metavar="FILE", help="body height, roll, pitch and joint errors over time (Figs. 7.7-7.8)"
@@ -110,6 +119,7 @@ def run(args: argparse.Namespace) -> int:
 
     Progress on stderr (`progress.Progress`): compiling, then the seconds simulated."""
     from hexapod_mjx.eval.walk import Segment, walk_rollout
+    from hexapod_mjx.sim import HexapodSim, resolve_engine
 
     try:
         ctrl, command, _ = walk_controller(args)
@@ -132,10 +142,12 @@ def run(args: argparse.Namespace) -> int:
                 rate = robots * seconds / (now - clock["walking"])
                 progress.update(seconds, f"{rate:.1f} robot-seconds per second")
 
+        sim = HexapodSim(ctrl.robot, engine=resolve_engine(args.engine))
         metrics, series = walk_rollout(
-            ctrl, [segment], args.seconds, robots, args.seed, progress=simulated, split=True
+            ctrl, [segment], args.seconds, robots, args.seed, sim, progress=simulated, split=True
         )
         metrics["params"] = args.params
+        metrics["engine"] = sim.engine.name
         if args.plot and main:
             from hexapod_mjx.eval.plots import plot_walk
 

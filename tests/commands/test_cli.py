@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import re
@@ -145,6 +146,20 @@ def test_bench_parses_good_arguments():
     assert defaults.batch_sizes is None and defaults.seconds is None and defaults.json is None
 
 
+def test_engine_choices_are_the_simulators():
+    from hexapod_mjx import sim
+    from hexapod_mjx.commands.args import add_engine_argument
+
+    parser = argparse.ArgumentParser()
+    add_engine_argument(parser)
+    (action,) = [a for a in parser._actions if a.dest == "engine"]
+    assert tuple(action.choices) == sim.ENGINE_CHOICES and action.default == "auto"
+    assert sim.resolve_engine("auto") == ("mujoco" if jax.default_backend() == "cpu" else "mjx")
+    assert sim.resolve_engine("auto", gradients=True) == "mjx"
+    with pytest.raises(ValueError, match="no gradients"):
+        sim.resolve_engine("mujoco", gradients=True)
+
+
 def test_bench_help_defaults_are_the_benchmark_defaults():
     assert bench_command.BENCH_DEFAULT_BATCH_SIZES == ",".join(str(b) for b in bench.DEFAULT_BATCH_SIZES)
     assert bench_command.BENCH_DEFAULT_SECONDS == bench.DEFAULT_SECONDS
@@ -250,6 +265,11 @@ def test_run_benchmark_tiny_returns_every_number():
         "env_control_steps_per_s",
         "env_to_physics_ratio",
         "native_rollout_scaling",
+        "engine_mujoco_closed_loop_steps_per_s",
+        "engine_mjx_closed_loop_steps_per_s",
+        "engine_ratio_mujoco_to_mjx",
+        "engine_mujoco_env_steps_per_s",
+        "engine_env_ratio_mujoco_to_mjx",
         "peak_rss_mb",
     ]
     for key in positive:
@@ -277,6 +297,22 @@ def test_run_benchmark_tiny_returns_every_number():
     )
     assert r["controller_tick_us_jax_per_robot"] == pytest.approx(
         r["controller_tick_us_jax"] / r["closed_loop_batch"], rel=1e-2
+    )
+    # the engines side by side: each engine's better configuration of its scaling rows, same run
+    rows = r["scaling"]
+    for key, row in (
+        ("engine_mujoco_closed_loop_steps_per_s", "closed_loop_mujoco"),
+        ("engine_mjx_closed_loop_steps_per_s", "closed_loop"),
+    ):
+        best = max(
+            np.mean(rows[row]["one_process_steps_per_s"]), np.mean(rows[row]["all_processes_steps_per_s"])
+        )
+        assert r[key] == pytest.approx(best, rel=1e-3)
+    assert r["engine_ratio_mujoco_to_mjx"] == pytest.approx(
+        r["engine_mujoco_closed_loop_steps_per_s"] / r["engine_mjx_closed_loop_steps_per_s"], rel=1e-3
+    )
+    assert r["engine_env_ratio_mujoco_to_mjx"] == pytest.approx(
+        r["engine_mujoco_env_steps_per_s"] / r["env_steps_per_s"], rel=1e-3
     )
     # the training env's step: physics steps = control steps x n_substeps (2), against raw MJX
     assert r["env_steps_per_s"] == pytest.approx(2 * r["env_control_steps_per_s"], rel=1e-3)

@@ -37,6 +37,8 @@ CASES = [
     (["bench", "--seconds", "x"], "'x' is not a number"),
     (["tune", "--budget-minutes", "0"], "must be a finite number > 0"),
     (["tune", "--resume", "{d}/missing"], "not a tuning checkpoint"),
+    (["tune", "--method", "grad", "--engine", "mujoco"], "TuneConfig.engine = 'mujoco' has no gradients"),
+    (["walk", "--engine", "warp"], "argument --engine: invalid choice: 'warp'"),
     (["train", "--resume", "{d}/missing"], "--resume"),
     (["train", "--residual-gain", "2"], "in (0, 1]"),
     (["residual-eval", "--policy", "{d}/missing.json"], "no "),
