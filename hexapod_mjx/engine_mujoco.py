@@ -309,8 +309,8 @@ class MujocoEngine:
         lay = self.layout
         batch = full.shape[0]
         nstate, nq, nv = lay.nstate, lay.nq, lay.nv
-        state0 = np.ascontiguousarray(full[:, :nstate])
-        warm0 = np.ascontiguousarray(full[:, nstate:])
+        state0 = full[:, :nstate].copy()  # writable (the callback's inputs are read-only views)
+        warm0 = full[:, nstate:].copy()
         control = np.empty((batch, 1, lay.nu + 6 * lay.nbody))
         control[:, 0, : lay.nu] = np.asarray(ctrl).reshape(batch, lay.nu)
         control[:, 0, lay.nu :] = np.asarray(xfrc).reshape(batch, 6 * lay.nbody)

@@ -163,6 +163,7 @@ def test_non_finite_physics_is_flagged_and_frozen(sim):
 
 def test_no_gradients_and_bad_arguments(sim):
     state = sim.reset(jax.random.PRNGKey(0), 1)
+    assert np.isfinite(np.asarray(sim.step(state, jnp.zeros((1, 18))).data.qpos)).all()  # one robot
     assert not sim.differentiable and HexapodSim(PARAMS).differentiable
     with pytest.raises(Exception, match="(?i)callback|differentiat|jvp"):
         jax.grad(lambda c: sim.step(state, c).data.qpos.sum())(jnp.zeros((1, 18)))
