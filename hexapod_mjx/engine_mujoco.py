@@ -20,9 +20,8 @@ robot turns non-finite and is flagged by the simulator, as with MJX, instead of 
 its model's reference pose).
 
 Per-robot physics (domain randomization, `sim.PhysicsVariation`): each call receives every
-robot's varied model arrays and keeps one C model per robot whose arrays differ from the
-nominal ones (a robot at the nominal values steps the shared model); only rows that changed
-since the last call with that batch size are written. Like MJX with `HexapodSim.model_for`, the
+robot's varied model arrays and keeps one C model per robot of each batch size; only rows
+that changed since the last call with that batch size are written. Like MJX with `HexapodSim.model_for`, the
 body masses' derived subtree masses follow the masses, the other derived constants (``mj_setConst``)
 stay nominal.
 
@@ -35,7 +34,6 @@ from __future__ import annotations
 
 import copy
 import math
-import os
 import threading
 import weakref
 import xml.etree.ElementTree as ET
@@ -49,6 +47,7 @@ from flax import struct
 from mujoco import rollout
 
 from hexapod_mjx import constants as C
+from hexapod_mjx import scaleout
 from hexapod_mjx.model import VARIED_FIELDS, hexapod_mjcf, model_indices
 from hexapod_mjx.params import HexapodParams
 
@@ -138,21 +137,16 @@ def _layout(m: mujoco.MjModel, own_sensors: int) -> _Layout:
 def default_threads() -> int:
     """The cores this process may use (its CPU affinity) shared among the processes the
     launcher started on this machine (``LOCAL_WORLD_SIZE``), at least 1."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    local = int(os.environ.get("LOCAL_WORLD_SIZE", "1") or 1)
-    return max(1, cores // max(1, local))
+    return max(1, scaleout.usable_cores() // max(1, scaleout.place().local_world_size))
 
 
 class _RobotModels:
-    """The C models of one batch size: the nominal model for rows at nominal values, a private
-    copy per row that differs; `models` is what `rollout` takes for the batch."""
+    """The C models of one batch size, one per row (`models`, what `rollout` takes), each
+    holding the varied arrays it was last given."""
 
     def __init__(self, nominal: mujoco.MjModel, batch: int, nominal_arrays: tuple[np.ndarray, ...]):
-        self.nominal = nominal
-        self.models: list[mujoco.MjModel] = [nominal] * batch
-        self.copies: dict[int, mujoco.MjModel] = {}
+        self.models = [copy.copy(nominal) for _ in range(batch)]
         self.arrays = tuple(np.broadcast_to(a, (batch, *a.shape)).copy() for a in nominal_arrays)
-        self.nominal_arrays = nominal_arrays
 
     def update(self, arrays: tuple[np.ndarray, ...], parents: np.ndarray) -> None:
         batch = len(self.models)
@@ -160,22 +154,14 @@ class _RobotModels:
         for new, old in zip(arrays, self.arrays, strict=True):
             changed |= np.any((new != old).reshape(batch, -1), axis=1)
         for i in np.flatnonzero(changed):
-            row = tuple(a[i] for a in arrays)
-            nominal = all(np.array_equal(r, n) for r, n in zip(row, self.nominal_arrays, strict=True))
-            if nominal:
-                self.models[i] = self.nominal
-            else:
-                m = self.copies.get(i)
-                if m is None:
-                    m = self.copies[i] = copy.copy(self.nominal)
-                friction, mass, inertia, ipos, stiffness = row
-                m.pair_friction[:] = friction
-                m.body_mass[:] = mass
-                m.body_inertia[:] = inertia
-                m.body_ipos[:] = ipos
-                m.tendon_stiffness[:] = stiffness
-                m.body_subtreemass[:] = subtree_mass(mass, parents)
-                self.models[i] = m
+            m = self.models[i]
+            friction, mass, inertia, ipos, stiffness = (a[i] for a in arrays)
+            m.pair_friction[:] = friction
+            m.body_mass[:] = mass
+            m.body_inertia[:] = inertia
+            m.body_ipos[:] = ipos
+            m.tendon_stiffness[:] = stiffness
+            m.body_subtreemass[:] = subtree_mass(mass, parents)
             for store, a in zip(self.arrays, arrays, strict=True):
                 store[i] = a[i]
 

@@ -219,6 +219,11 @@ def fail_fast(fn: Callable[[], int]) -> int:
         os._exit(1)
 
 
+def usable_cores() -> int:
+    """The CPU cores this process may use (its affinity; the CPU count where that is unknown)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
 def default_processes(environ: Mapping[str, str] = os.environ) -> int:
     """Processes of a run when ``--processes`` is not given: ``HEXAPOD_PROCESSES``, else one per
     GPU when torch sees CUDA devices, else one per CPU core this process may use."""
@@ -228,7 +233,7 @@ def default_processes(environ: Mapping[str, str] = os.environ) -> int:
     gpus = _cuda_devices()
     if gpus:
         return gpus
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return usable_cores()
 
 
 def processes_count(text: str, name: str = "--processes") -> int:

@@ -381,7 +381,7 @@ def scaling_rows(
     loop_one = _closed_loop_call(ctrl, sim, batch, ticks) if main else None
     loop_share = _closed_loop_call(ctrl, sim, share, ticks) if n > 1 else loop_one
     # the C engine: alone, process 0 steps on every core; shared, each process on its share
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    cores = scaleout.usable_cores()
     c_one = (
         _closed_loop_call(ctrl, HexapodSim(params, engine="mujoco", threads=cores), batch, ticks)
         if main
