@@ -38,6 +38,11 @@ in OP; inputs are readable in SAFE-OP and OP. The motion slave's SM watchdog (10
 default) drops it to SAFE-OP with code 0x001B when no new command arrives while its drives are on.
 
 Faults (`FAULTS`, injected from a given sample on) are documented in `Segment`.
+
+The cyclic path (one LRW per control period in OP) does little beyond the robot's step: each ESC
+keeps the windows of its FMMUs per logical datagram until its FMMU registers are written again,
+and the firmware packs and unpacks the process image through views precompiled from the layout
+(`Segment._compile_process_image`); the bytes on the wire are those of the per-entry description.
 """
 
 from __future__ import annotations
@@ -46,8 +51,7 @@ import socket
 import struct
 import sys
 import time
-from dataclasses import dataclass
-from typing import TextIO
+from typing import NamedTuple, TextIO
 
 import numpy as np
 
@@ -93,6 +97,15 @@ AL_INVALID_OUTPUTS, AL_INVALID_INPUTS = 0x001D, 0x001E
 SM_WATCHDOG_S = 0.1
 WATCHDOG_SAMPLES = 3  # the motion firmware's master watchdog: samples without a new master toggle
 WATCHDOG_EXPIRED = 0x0004  # the motion slave's status bit `master_watchdog_expired`
+# The int16 inputs that the firmware saturates, (slave, entry = SensorBuffer field, scaled): the
+# IMU's values in units of the layout's scale, the joint encoders' counts as they are.
+SATURATED = (
+    ("imu", "gyro", True),
+    ("imu", "accelerometer", True),
+    ("imu", "roll_pitch", True),
+    ("motion", "joint_counts", False),
+)
+INT16_MIN, INT16_MAX = -32768, 32767
 FAULTS = (
     "none",
     "lost-frames",
@@ -119,6 +132,14 @@ _ALLOWED = {  # (from, to) AL transitions a slave accepts (ETG.1000.6 state mach
     (SAFEOP, SAFEOP),
     (OP, OP),
 }
+# Precompiled layouts (ETG.1000.4; EtherCAT is little-endian, the Ethernet header big-endian): the
+# EtherType; an FMMU's registers (logical start, length, start bit, stop bit, physical start,
+# physical start bit, type, activate); a datagram header's command byte and its length word (at +0
+# and +6); a word (working counter, header) and a double word (logical address).
+_ETHERTYPE = struct.Struct(">H")
+_FMMU = struct.Struct("<IHBBHBBB")
+_U16, _U32 = struct.Struct("<H"), struct.Struct("<I")
+_COMMAND_LENGTH = struct.Struct("<B5xH")
 
 
 class Esc:
@@ -143,6 +164,8 @@ class Esc:
         struct.pack_into("<H", m, 0x0420, 1000)  # SM watchdog: 100 ms
         self.outputs_valid = False
         self._fmmus: list[tuple[int, int, int, int]] | None = None  # the active FMMUs, parsed once
+        # per (logical address, length) of a datagram: the FMMU windows it hits (`_windows`)
+        self._windows_of: dict[tuple[int, int], tuple[tuple[int, int, int, int, int], ...]] = {}
 
     # --- registers
     def u16(self, address: int) -> int:
@@ -180,6 +203,7 @@ class Esc:
                 self.mem[address + k] = data[k]
         if address < REG_FMMU + 0x100 and address + n > REG_FMMU:
             self._fmmus = None  # reconfigured: parsed again by the next logical datagram
+            self._windows_of.clear()
         if address < REG_AL_CONTROL + 2 and address + n > REG_AL_CONTROL:
             self._al_control(self.u16(REG_AL_CONTROL))
         if address < REG_EEPROM_CONTROL + 2 and address + n > REG_EEPROM_CONTROL:
@@ -227,33 +251,71 @@ class Esc:
             self.outputs_valid = False
 
     # --- process data through the FMMUs
-    def logical(self, command: int, address: int, data: bytearray, write_only: bool = False) -> int:
-        """Applies the active FMMUs to a logical datagram; the working-counter increment."""
-        read = write = False
-        n = len(data)
+    def _active_fmmus(self) -> list[tuple[int, int, int, int]]:
+        """(logical start, length, physical start, type) of each activated FMMU (registers 0x0600 +
+        16 n, activate bit 0 of 0x060C), parsed from the registers once per configuration."""
         if self._fmmus is None:
             self._fmmus = []
             for k in range(self.mem[0x0004]):
-                fmmu = struct.unpack_from("<IHBBHBBB", self.mem, REG_FMMU + 16 * k)
+                fmmu = _FMMU.unpack_from(self.mem, REG_FMMU + 16 * k)
                 start, length, _sb, _eb, phys, _pb, kind, active = fmmu
                 if active & 1 and length:
                     self._fmmus.append((start, length, phys, kind))
-        for start, length, phys, kind in self._fmmus:
-            lo, hi = max(address, start), min(address + n, start + length)
-            if lo >= hi:
-                continue
-            p = phys + lo - start
-            if kind & 1 and command in (LRD, LRW) and not write_only and self.state in (SAFEOP, OP):
-                data[lo - address : hi - address] = self.mem[p : p + hi - lo]
+        return self._fmmus
+
+    def _windows(self, address: int, n: int) -> tuple[tuple[int, int, int, int, int], ...]:
+        """The FMMU windows that a logical datagram of `n` bytes at `address` hits, in FMMU order:
+        (first, last + 1 byte in the datagram's data, physical first, last + 1, FMMU type). Cached
+        per (address, length) while the FMMU configuration stands (a master sends the same cyclic
+        datagram each period): `write` to the FMMU registers drops the cache."""
+        key = (address, n)
+        windows = self._windows_of.get(key)
+        if windows is None:
+            found = []
+            for start, length, phys, kind in self._active_fmmus():
+                lo, hi = max(address, start), min(address + n, start + length)
+                if lo < hi:
+                    p = phys + lo - start
+                    found.append((lo - address, hi - address, p, p + hi - lo, kind))
+            windows = tuple(found)
+            if len(self._windows_of) >= 64:  # a master probing many windows: keep the cache small
+                self._windows_of.clear()
+            self._windows_of[key] = windows
+        return windows
+
+    def logical(self, command: int, address: int, data: bytearray) -> int:
+        """Applies the active FMMUs to a logical datagram (LRD, LWR, LRW); the working-counter
+        increment: +1 when any window was read, +1 (LWR) or +2 (LRW) when any was written.
+
+        FMMU type bit 0 maps a read (inputs, in SAFE-OP and OP), bit 1 a write (outputs, in OP
+        only); in a window of both the write carries what the read put there."""
+        state = self.mem[REG_AL_STATUS] & 0x0F
+        may_read = command in (LRD, LRW) and state in (SAFEOP, OP)
+        may_write = command in (LWR, LRW) and state == OP
+        read = write = False
+        mem = self.mem
+        for lo, hi, p, q, kind in self._windows(address, len(data)):
+            if kind & 1 and may_read:
+                data[lo:hi] = mem[p:q]
                 read = True
-            if kind & 2 and command in (LWR, LRW) and self.state == OP:
-                self.mem[p : p + hi - lo] = data[lo - address : hi - address]
+            if kind & 2 and may_write:
+                mem[p:q] = data[lo:hi]
                 write = True
         return int(read) + (2 if command == LRW else 1) * int(write)
 
+    def write_outputs(self, address: int, frame: bytes | bytearray, at: int, n: int) -> None:
+        """The write part alone of a logical datagram (LWR, LRW) of `n` bytes at `address`, its data
+        at `at` in `frame`: the outputs that reach the firmware before it samples (in OP only, as
+        `logical` writes them); the frame stays as it is."""
+        if self.mem[REG_AL_STATUS] & 0x0F != OP:
+            return
+        mem = self.mem
+        for lo, hi, p, q, kind in self._windows(address, n):
+            if kind & 2:
+                mem[p:q] = frame[at + lo : at + hi]
 
-@dataclass
-class Datagram:
+
+class Datagram(NamedTuple):
     offset: int  # of the command byte in the frame
     command: int
     length: int
@@ -261,16 +323,15 @@ class Datagram:
 
 def parse(frame: bytes | bytearray) -> list[Datagram]:
     """The datagrams of an EtherCAT frame (empty when it is none)."""
-    if len(frame) < 16 or struct.unpack_from(">H", frame, 12)[0] != ETHERTYPE:
+    if len(frame) < 16 or _ETHERTYPE.unpack_from(frame, 12)[0] != ETHERTYPE:
         return []
-    header = struct.unpack_from("<H", frame, 14)[0]
+    header = _U16.unpack_from(frame, 14)[0]
     if header >> 12 != 1:
         return []
-    end = 16 + (header & 0x07FF)
+    limit = min(16 + (header & 0x07FF), len(frame))
     out, offset = [], 16
-    while offset + 12 <= min(end, len(frame)):
-        command = frame[offset]
-        length_word = struct.unpack_from("<H", frame, offset + 6)[0]
+    while offset + 12 <= limit:
+        command, length_word = _COMMAND_LENGTH.unpack_from(frame, offset)
         length = length_word & 0x07FF
         if offset + 10 + length + 2 > len(frame):
             break
@@ -328,6 +389,7 @@ class Segment:
         self.motion_in = np.zeros((), motion.inputs.dtype)
         self.scale = {e.name: e.scale for s in (imu, motion) for e in s.inputs.entries}
         self.current_scale = motion.outputs.entry("current").scale
+        self._compile_process_image()
         self.sample = 0
         self.toggle = 0
         self.master_toggle: int | None = None
@@ -341,6 +403,46 @@ class Segment:
         self.watchdog_stale = 0
         self._sample_inputs()
 
+    def _compile_process_image(self) -> None:
+        """Precompiles the layout's process image once (ETG.1000.6 PDO mapping; the PDOs are fixed),
+        so that a cycle packs and unpacks it without per-entry lookups:
+
+        * views of each input image's fields, filled in place each sample and copied into the
+          slave's input RAM in one piece (`_input_images`);
+        * the int16 entries the firmware saturates (`SATURATED`) as one vector: their sensor
+          values, the scale of each element, the int16 bounds and the slice of each entry;
+        * the RAM addresses of the motion outputs' control word and currents."""
+        self._imu_fields = {name: self.imu_in[name] for name in self.imu_in.dtype.names}
+        self._motion_fields = {name: self.motion_in[name] for name in self.motion_in.dtype.names}
+        self._input_images = tuple(
+            (esc, esc.slave.inputs.sm_address, np.frombuffer(image, np.uint8).data)
+            for esc, image in ((self.imu, self.imu_in), (self.motion, self.motion_in))
+        )
+        self._imu_fields["battery_voltage"][...] = 29600  # 8 cells x 3.7 V, nominal: set once, never changes
+        fields = {"imu": self._imu_fields, "motion": self._motion_fields}
+        entries = [
+            (fields[slave][name], self.scale[name] if scaled else 1.0) for slave, name, scaled in SATURATED
+        ]
+        sizes = [field.size for field, _ in entries]
+        n = sum(sizes)
+        self._raw = np.zeros(n)
+        self._raw_scale = np.repeat([scale for _, scale in entries], sizes)
+        self._raw_bounds = np.full(n, float(INT16_MIN)), np.full(n, float(INT16_MAX))
+        ends = np.cumsum(sizes)
+        self._raw_parts = tuple(
+            (field, self._raw[end - size : end])
+            for (field, _), size, end in zip(entries, sizes, ends, strict=True)
+        )
+        # the SensorBuffer's arrays (`MujocoHardware.read` fills them in place), in `SATURATED` order
+        self._raw_sources = tuple(getattr(self.sensors, name) for _, name, _ in SATURATED)
+        outputs = self.motion.slave.outputs
+        current, current_offset = outputs.dtype.fields["current"][:2]
+        control, control_offset = outputs.dtype.fields["control"][:2]
+        self._current_at, self._current_raw = outputs.sm_address + current_offset, current.base
+        self._current = np.zeros(current.shape)  # the commanded currents (A)
+        self._control_at = outputs.sm_address + control_offset
+        self._control = struct.Struct("<" + control.char)  # the control word's type, little-endian
+
     # --- firmware
     def _faulted(self, kind: str) -> bool:
         return self.fault == kind and self.sample >= self.fault_at
@@ -353,31 +455,26 @@ class Segment:
         self.sim.read(s)
         self.toggle ^= 1
         t = self.toggle << 15
-
-        def raw(name: str, values: np.ndarray, dtype: str) -> np.ndarray:
-            info = np.iinfo(dtype)
-            return np.clip(np.round(values / self.scale[name]), info.min, info.max)
-
-        i = self.imu_in
-        i["gyro"] = raw("gyro", s.gyro, "<i2")
-        i["accelerometer"] = raw("accelerometer", s.accelerometer, "<i2")
-        i["roll_pitch"] = raw("roll_pitch", s.roll_pitch, "<i2")
-        i["battery_voltage"] = 29600  # 8 cells x 3.7 V, nominal
-        i["status"] = 0x0001 | t
-        m = self.motion_in
-        m["joint_counts"] = np.clip(s.joint_counts, -32768, 32767)
-        m["motor_counts"] = s.motor_counts
+        raw = self._raw  # raw = round(value / scale) (NumPy's round: half to even), saturated to int16
+        np.concatenate(self._raw_sources, out=raw)
+        np.divide(raw, self._raw_scale, out=raw)
+        np.rint(raw, out=raw)
+        raw.clip(*self._raw_bounds, out=raw)
+        for field, values in self._raw_parts:
+            field[...] = values
+        self._imu_fields["status"][...] = 0x0001 | t
+        m = self._motion_fields
+        m["motor_counts"][...] = s.motor_counts
         enabled = int(self.sim.enabled)
-        m["drive_status"] = enabled
-        m["status"] = (enabled << 1) | (WATCHDOG_EXPIRED if self.watchdog_expired else 0) | t
-        m["sample"] = self.sample & 0xFFFF
-        for esc, image in ((self.imu, i), (self.motion, m)):
-            address = esc.slave.inputs.sm_address
-            esc.mem[address : address + image.nbytes] = image.tobytes()
+        m["drive_status"][...] = enabled
+        m["status"][...] = (enabled << 1) | (WATCHDOG_EXPIRED if self.watchdog_expired else 0) | t
+        m["sample"][...] = self.sample & 0xFFFF
+        for esc, address, image in self._input_images:
+            esc.mem[address : address + len(image)] = image
 
     def firmware(self) -> None:
         """The motion slave's application after the outputs of a frame arrived."""
-        esc, pdo = self.motion, self.motion.slave.outputs
+        esc = self.motion
         if self._faulted("safe-op") and not self.injected:
             esc.set_state(SAFEOP)
             self.injected = True
@@ -388,8 +485,7 @@ class Segment:
             self.sim.disable()
             self.master_toggle = None
             return
-        out = np.frombuffer(bytes(esc.mem[pdo.sm_address : pdo.sm_address + pdo.size]), pdo.dtype)[0]
-        control = int(out["control"])
+        control = self._control.unpack_from(esc.mem, self._control_at)[0]
         toggle, enable = control >> 15, bool(control & 1)
         now = time.monotonic()
         if toggle == self.master_toggle or self.master_toggle is None:
@@ -405,7 +501,8 @@ class Segment:
         if self._watchdog(toggle):
             enable = False
         (self.sim.enable if enable else self.sim.disable)()
-        self.sim.write(out["current"].astype(np.float64) * self.current_scale)
+        currents = np.frombuffer(esc.mem, self._current_raw, self._current.size, self._current_at)
+        self.sim.write(np.multiply(currents, self.current_scale, out=self._current))
         self.sample += 1
         self.counters["steps"] += 1
         self.truth.append(self.sim.data.qpos[:7].copy())
@@ -422,21 +519,39 @@ class Segment:
         return self.watchdog_expired
 
     # --- frames
-    def _datagram(self, frame: bytearray, d: Datagram, write_only: bool = False) -> None:
+    def _datagram(self, frame: bytearray, d: Datagram) -> None:
+        """Answers one datagram in place: its data and working counter (and ADP, for position and
+        broadcast addressing) as the frame leaves the last slave."""
+        if d.command in LOGICAL:
+            self._logical_datagram(frame, d)
+        else:
+            self._register_datagram(frame, d)
+
+    def _logical_datagram(self, frame: bytearray, d: Datagram) -> None:
+        """LRD, LWR, LRW: the 32-bit logical address through each slave's FMMUs, in bus order (the
+        second slave sees the data as the first left it)."""
+        data_at, n = d.offset + 10, d.length
+        address = _U32.unpack_from(frame, d.offset + 2)[0]
+        data = bytearray(frame[data_at : data_at + n])
+        wkc = _U16.unpack_from(frame, data_at + n)[0]
+        wrong_wkc = self._faulted("wrong-wkc")
+        for esc in self.escs:
+            inc = esc.logical(d.command, address, data)
+            if not (wrong_wkc and esc is self.imu):
+                wkc += inc
+        frame[data_at : data_at + n] = data
+        _U16.pack_into(frame, data_at + n, wkc & 0xFFFF)
+
+    def _register_datagram(self, frame: bytearray, d: Datagram) -> None:
+        """The physical-memory commands: position (auto-increment), node (configured station
+        address) and broadcast addressing, read-multiple-write; NOP and unknown commands pass."""
         o = d.offset
         adp, ado = struct.unpack_from("<HH", frame, o + 2)
-        logical_address = struct.unpack_from("<I", frame, o + 2)[0]
         data_at = o + 10
         data = bytearray(frame[data_at : data_at + d.length])
         wkc = struct.unpack_from("<H", frame, data_at + d.length)[0]
         c = d.command
-        if c in LOGICAL:
-            for esc in self.escs:
-                inc = esc.logical(c, logical_address, data, write_only)
-                if esc is self.imu and self._faulted("wrong-wkc"):
-                    inc = 0
-                wkc += inc
-        elif c in (APRD, APWR, APRW, ARMW, BRD, BWR, BRW, FPRD, FPWR, FPRW, FRMW):
+        if c in (APRD, APWR, APRW, ARMW, BRD, BWR, BRW, FPRD, FPWR, FPRW, FRMW):
             auto = c in (APRD, APWR, APRW, ARMW)
             for esc in self.escs:
                 if c in (BRD, BWR, BRW):  # every slave, and each increments the position
@@ -475,8 +590,6 @@ class Segment:
                     inc += 2 if c in (APRW, FPRW, BRW) else 1
                 wkc += inc
             struct.pack_into("<H", frame, o + 2, adp)
-        if write_only:
-            return
         frame[data_at : data_at + d.length] = data
         struct.pack_into("<H", frame, data_at + d.length, wkc & 0xFFFF)
 
@@ -490,17 +603,18 @@ class Segment:
             self.counters["dropped"] += 1
             return None
         frame = bytearray(received)
-        process_data = any(d.command in LOGICAL for d in datagrams)
-        if process_data:
+        logical = [d for d in datagrams if d.command in LOGICAL]
+        if logical:  # process data
             self.counters["process_frames"] += 1
             if self._faulted("lost-frames") and self.dropped_pd < self.fault_count:
                 self.dropped_pd += 1
                 self.counters["dropped"] += 1
                 return None
-            scratch = bytearray(frame)
-            for d in datagrams:  # the outputs first: the robot steps, then the inputs go back
+            for d in logical:  # the outputs first: the robot steps, then the inputs go back
                 if d.command in (LWR, LRW):
-                    self._datagram(scratch, d, write_only=True)
+                    address = _U32.unpack_from(received, d.offset + 2)[0]
+                    for esc in self.escs:
+                        esc.write_outputs(address, received, d.offset + 10, d.length)
             self.firmware()
         for d in datagrams:
             self._datagram(frame, d)
