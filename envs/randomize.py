@@ -79,6 +79,7 @@ def sample_variation(rng: jax.Array, sim: HexapodSim, ranges: RandomizationParam
         body_inertia=nominal.body_inertia * mass[:, None],
         body_ipos=com,
         tendon_stiffness=nominal.tendon_stiffness * uniform("spring_scale", nominal.tendon_stiffness.shape),
+        gravity=nominal.gravity,
         torque_constant_scale=uniform("torque_constant_scale"),
         delay=uniform("delay"),
         noise_scale=uniform("noise_scale"),

@@ -39,10 +39,11 @@ from hexapod_mjx.eval.walk import (
     initial_poses,
     walk_rollouts,
 )
-from hexapod_mjx.params import TerrainParams
+from hexapod_mjx.params import HexapodParams, TerrainParams
 from hexapod_mjx.sim import HexapodSim, PhysicsVariation, roll_pitch_from_quat, yaw_from_quat
 
 SEED = 8000  # held out: tests, tuning and training draw from other seeds
+ROBOT_MASS = HexapodParams().total_mass  # kg, the robot as built (pushes are quoted against it)
 NOMINAL_SPEED = 0.12  # m/s, the thesis controller's default command (controllers.config)
 # m/s. 0.55 is the fastest command the thesis controller walked with no fall in a sweep (4 robots
 # x 8 s each, 2026-12-13): it reaches about 0.47 m/s at the current limit; 0.65 walked with 0.27
@@ -50,17 +51,37 @@ NOMINAL_SPEED = 0.12  # m/s, the thesis controller's default command (controller
 SPEEDS = (0.05, 0.12, 0.25, 0.4, 0.55)
 DIRECTION_SPEED = 0.1  # m/s along each leg direction
 TURN_RATE = 0.3  # rad/s, in place
-# N on the torso for PUSH_SECONDS: 6 N s, about 0.6 m/s to a 9.5 kg robot; in the same sweep 40
-# and 60 N left every robot standing (largest tilt 0.05 and 0.06 rad), 80 N toppled one of four.
-PUSH_FORCE = 60.0
+# N s on the torso, as a constant force over PUSH_SECONDS: 6 N s (60 N), about 0.63 m/s to the
+# 9.5 kg robot; in the same sweep 40 and 60 N left every robot standing (largest tilt 0.05 and 0.06
+# rad), 80 N toppled one of four.
+PUSH_IMPULSE = 6.0
 PUSH_SECONDS = 0.1
 PUSH_PERIOD = 3.0  # s between pushes; each falls at a random gait phase
+PUSH_START = 2.0  # s, the first push (then one gait cycle of random delay)
 PAYLOAD_MASS = 1.0  # kg, the battery (ch. 3)
 PAYLOAD_OFFSET = (0.06, 0.04, 0.0)  # m from the torso's centre of mass, torso frame: off-centre
 TERRAINS = {
     "rough": TerrainParams(kind="heightfield", roughness=0.03, size=3.0),
     "steps": TerrainParams(kind="steps", roughness=0.02, size=3.0),
 }
+
+# The hard tier: conditions graded up to where the controllers fail, each scenario one push or one
+# floor per robot, survival over enough robots for its 95 % interval to separate 0.5 from 0.6.
+HARD_PUSH_IMPULSES = (3.0, 6.0, 9.0, 12.0, 15.0, 18.0)  # N s, one push per robot
+HARD_ROUGHNESS = (0.03, 0.05, 0.08)  # m, height field peak to peak
+HARD_STEPS = (0.03, 0.04, 0.06)  # m, the highest block
+HARD_SLOPE = 10.0  # degrees, up, down and across
+HARD_FRICTION = 0.3
+HARD_PAYLOAD_MASS = 2.0  # kg at PAYLOAD_OFFSET
+HARD_COMBINED_IMPULSE = 6.0  # N s, with the 3 cm height field and randomized physics
+HARD_BATCH = 400  # robots per batch of the hard tier: about 1 GB of series for 10 s
+TERRAINS.update(
+    {
+        f"rough_{round(h * 100)}cm": TerrainParams(kind="heightfield", roughness=h, size=3.0)
+        for h in HARD_ROUGHNESS
+    }
+    | {f"steps_{round(h * 100)}cm": TerrainParams(kind="steps", roughness=h, size=3.0) for h in HARD_STEPS}
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,11 +95,21 @@ class Scenario:
       spring_scale: multiplies every SEA spring stiffness k_s.
       friction: foot-floor sliding friction (None: the model's).
       delay: actuation delay in s (None: the model's 9 ms).
-      payload: carries `PAYLOAD_MASS` at `PAYLOAD_OFFSET` (the controller is not told).
-      push_force: N, horizontal pushes of `PUSH_SECONDS` every `PUSH_PERIOD` (0: none).
+      payload: kg carried at `PAYLOAD_OFFSET` (the controller is not told; 0: none).
+      push_impulse: N s, horizontal pushes of `PUSH_SECONDS` (force impulse / `PUSH_SECONDS`) in
+        random directions at random gait phases (`push_forces`; 0: none).
+      push_period: s between pushes from `PUSH_START` on; None: one push per robot.
+      slope: degrees, the floor's incline (`slope_gravity`: gravity tilted, the world is the
+        floor's frame); uphill: the uphill direction, rad from each robot's start heading
+        (0: it walks up, pi: down, pi/2: across with the slope rising to its left).
+      randomized: each robot's physics drawn from the training ranges
+        (`envs.randomize.sample_variation`, `RandomizationParams()`) instead of the nominal model.
       noise: IMU noise on (False: noise-free sensors, the sim-to-sim twin).
       feedforward: the joint controllers' feedforward (7.1.3) on; off is the thesis's
         feedback-only comparison (0.033 vs 0.010 rad, Fig. 7.5) and one more compiled program.
+      tier: ``standard`` (`BatterySize.robots` each, the scenarios of a floor in one batch) or
+        ``hard`` (`BatterySize.hard_robots` each, in batches of at most `HARD_BATCH` robots,
+        `hard_scenarios`).
     """
 
     name: str
@@ -88,31 +119,50 @@ class Scenario:
     spring_scale: float = 1.0
     friction: float | None = None
     delay: float | None = None
-    payload: bool = False
-    push_force: float = 0.0
+    payload: float = 0.0
+    push_impulse: float = 0.0
+    push_period: float | None = PUSH_PERIOD
+    slope: float = 0.0
+    uphill: float = 0.0
+    randomized: bool = False
     noise: bool = True
     feedforward: bool = True
+    tier: str = "standard"
 
     @property
     def group(self) -> str:
-        """Scenarios of one group share a model and a controller: one batch, one program."""
-        return self.terrain if self.feedforward else f"{self.terrain}_no_feedforward"
+        """Scenarios of one group share a model, a controller and a batch size: one program."""
+        name = self.terrain if self.feedforward else f"{self.terrain}_no_feedforward"
+        return name if self.tier == "standard" else f"{self.tier}_{name}"
 
 
 @dataclasses.dataclass(frozen=True)
 class BatterySize:
     """How much of the battery runs: robots (seeds) per scenario, seconds per walk, the terrain
-    scenarios or not, and how many of the twin's robots also walk in C MuJoCo (NumPy controller,
-    one robot at a time, about 2 s of compute per simulated second)."""
+    scenarios or not, how many of the twin's robots also walk in C MuJoCo (NumPy controller,
+    one robot at a time, about 2 s of compute per simulated second), and the hard tier's robots
+    per scenario and seconds per walk."""
 
     robots: int
     seconds: float
     terrain: bool
     sim_to_sim_robots: int
+    hard_robots: int
+    hard_seconds: float
+
+    def tier(self, name: str) -> tuple[int, float]:
+        """(robots per scenario, seconds per walk) of tier ``standard`` or ``hard``."""
+        return (self.robots, self.seconds) if name == "standard" else (self.hard_robots, self.hard_seconds)
 
 
-FULL = BatterySize(robots=8, seconds=10.0, terrain=True, sim_to_sim_robots=2)
-QUICK = BatterySize(robots=2, seconds=4.0, terrain=False, sim_to_sim_robots=1)
+# 400 robots per hard scenario: the 95 % Wilson intervals of a survival of 0.5 and of 0.6 are then
+# +-0.049 and +-0.048 wide, so they do not overlap (200 robots: +-0.069 and +-0.068, they would).
+FULL = BatterySize(
+    robots=8, seconds=10.0, terrain=True, sim_to_sim_robots=2, hard_robots=400, hard_seconds=8.0
+)
+QUICK = BatterySize(
+    robots=2, seconds=4.0, terrain=False, sim_to_sim_robots=1, hard_robots=4, hard_seconds=4.0
+)
 
 
 def _walk(v: float, heading: float = 0.0, yaw_rate: float = 0.0) -> tuple[Segment, ...]:
@@ -148,18 +198,12 @@ def scenarios(size: BatterySize) -> list[Scenario]:
         ),
         Scenario(
             "push",
-            f"flat, {NOMINAL_SPEED} m/s, {PUSH_FORCE:g} N x {PUSH_SECONDS:g} s pushes in random "
-            f"directions at random gait phases, every {PUSH_PERIOD:g} s",
+            f"flat, {NOMINAL_SPEED} m/s, {push_text(PUSH_IMPULSE)} pushes in random directions at "
+            f"random gait phases, every {PUSH_PERIOD:g} s",
             nominal,
-            push_force=PUSH_FORCE,
+            push_impulse=PUSH_IMPULSE,
         ),
-        Scenario(
-            "payload",
-            f"flat, {NOMINAL_SPEED} m/s carrying {PAYLOAD_MASS:g} kg {PAYLOAD_OFFSET[0] * 100:g} cm forward, "
-            f"{PAYLOAD_OFFSET[1] * 100:g} cm left of centre (controller not told)",
-            nominal,
-            payload=True,
-        ),
+        Scenario("payload", payload_text(PAYLOAD_MASS), nominal, payload=PAYLOAD_MASS),
         Scenario("springs_-20%", "flat, nominal command, every k_s x 0.8", nominal, spring_scale=0.8),
         Scenario("springs_+20%", "flat, nominal command, every k_s x 1.2", nominal, spring_scale=1.2),
         Scenario("friction_0.4", "flat, nominal command, friction 0.4 (model 0.8)", nominal, friction=0.4),
@@ -185,6 +229,108 @@ def scenarios(size: BatterySize) -> list[Scenario]:
                 "steps", "blocks of random height up to 2 cm, nominal command", nominal, terrain="steps"
             ),
         ]
+    return out + hard_scenarios(size)
+
+
+def push_text(impulse: float) -> str:
+    """A push as others should read it: impulse, force x duration, velocity change."""
+    return (
+        f"{impulse:g} N s ({impulse / PUSH_SECONDS:g} N x {PUSH_SECONDS:g} s, "
+        f"{impulse / ROBOT_MASS:.2f} m/s to the {ROBOT_MASS:g} kg robot)"
+    )
+
+
+def payload_text(mass: float) -> str:
+    return (
+        f"flat, {NOMINAL_SPEED} m/s carrying {mass:g} kg {PAYLOAD_OFFSET[0] * 100:g} cm forward, "
+        f"{PAYLOAD_OFFSET[1] * 100:g} cm left of centre (controller not told)"
+    )
+
+
+def hard_scenarios(size: BatterySize) -> list[Scenario]:
+    """The hard tier (terrain ones only when ``size.terrain``): one push per robot at graded
+    impulses, slopes, low friction, a heavy off-centre payload, rough ground and steps graded
+    up to failure, and the combination of rough ground, pushes and randomized physics; every
+    robot walks the nominal command for `BatterySize.hard_seconds`."""
+    nominal = _walk(NOMINAL_SPEED)
+    once = f"once per robot at {PUSH_START:g} s plus up to one gait cycle, random direction"
+    out = [
+        Scenario(
+            f"hard_push_{j:g}Ns",
+            f"flat, {NOMINAL_SPEED} m/s, one push of {push_text(j)}, {once}",
+            nominal,
+            push_impulse=j,
+            push_period=None,
+            tier="hard",
+        )
+        for j in HARD_PUSH_IMPULSES
+    ]
+    out += [
+        Scenario(
+            f"hard_slope_{way}_{HARD_SLOPE:g}deg",
+            f"{HARD_SLOPE:g} deg slope, {NOMINAL_SPEED} m/s {what} (gravity tilted: metrics in the "
+            "floor's frame)",
+            nominal,
+            slope=HARD_SLOPE,
+            uphill=uphill,
+            tier="hard",
+        )
+        for way, uphill, what in (
+            ("up", 0.0, "uphill"),
+            ("down", np.pi, "downhill"),
+            ("across", np.pi / 2, "across, the slope rising to the left"),
+        )
+    ]
+    out += [
+        Scenario(
+            f"hard_friction_{HARD_FRICTION:g}",
+            f"flat, nominal command, friction {HARD_FRICTION:g} (model 0.8)",
+            nominal,
+            friction=HARD_FRICTION,
+            tier="hard",
+        ),
+        Scenario(
+            f"hard_payload_{HARD_PAYLOAD_MASS:g}kg",
+            payload_text(HARD_PAYLOAD_MASS),
+            nominal,
+            payload=HARD_PAYLOAD_MASS,
+            tier="hard",
+        ),
+    ]
+    if not size.terrain:
+        return out
+    out += [
+        Scenario(
+            f"hard_rough_{round(h * 100)}cm",
+            f"rough height field, {h * 100:g} cm peak to peak, nominal command",
+            nominal,
+            terrain=f"rough_{round(h * 100)}cm",
+            tier="hard",
+        )
+        for h in HARD_ROUGHNESS
+    ]
+    out += [
+        Scenario(
+            f"hard_steps_{round(h * 100)}cm",
+            f"blocks of random height up to {h * 100:g} cm, nominal command",
+            nominal,
+            terrain=f"steps_{round(h * 100)}cm",
+            tier="hard",
+        )
+        for h in HARD_STEPS
+    ]
+    out.append(
+        Scenario(
+            "hard_combined",
+            f"rough height field 3 cm peak to peak, pushes of {push_text(HARD_COMBINED_IMPULSE)} every "
+            f"{PUSH_PERIOD:g} s, each robot's physics randomized (training ranges), nominal command",
+            nominal,
+            terrain="rough_3cm",
+            push_impulse=HARD_COMBINED_IMPULSE,
+            randomized=True,
+            tier="hard",
+        )
+    )
     return out
 
 
@@ -212,7 +358,7 @@ def scenario_variation(sim: HexapodSim, scenario: Scenario) -> PhysicsVariation:
     if not scenario.noise:
         v = v.replace(noise_scale=jnp.zeros_like(v.noise_scale))
     if scenario.payload:
-        m0, mp = v.body_mass[t], PAYLOAD_MASS
+        m0, mp = v.body_mass[t], scenario.payload
         offset = jnp.asarray(PAYLOAD_OFFSET, v.body_ipos.dtype)
         com = v.body_ipos[t] + mp / (m0 + mp) * offset
         d0, dp = com - v.body_ipos[t], v.body_ipos[t] + offset - com  # old centre and payload from new
@@ -225,22 +371,64 @@ def scenario_variation(sim: HexapodSim, scenario: Scenario) -> PhysicsVariation:
     return v
 
 
+def slope_gravity(slope: float, uphill: Any, xp: Any = np) -> Any:
+    """Gravity (..., 3) m/s^2 on a floor inclined by `slope` degrees whose uphill direction is
+    `uphill` (...,) rad from the world's x axis, in the floor's frame: a slope is the flat floor
+    with gravity tilted, -g (sin(slope) h + cos(slope) z), h the uphill unit vector."""
+    a = np.radians(slope)
+    h = xp.stack([xp.cos(uphill), xp.sin(uphill), xp.zeros_like(uphill)], axis=-1)
+    return -C.GRAVITY * (np.sin(a) * h + np.cos(a) * xp.asarray([0.0, 0.0, 1.0]))
+
+
+def scenario_variations(
+    sim: HexapodSim, scenario: Scenario, headings: np.ndarray, seed: int
+) -> PhysicsVariation:
+    """The physics of a scenario's robots, (robots, ...): `scenario_variation` for every robot,
+    its physics drawn from `envs.randomize.sample_variation` instead when ``randomized`` (keys
+    from `seed`), gravity tilted by the slope relative to each robot's start heading (rad)."""
+    robots = len(headings)
+    if scenario.randomized:
+        shifts = scenario.spring_scale != 1.0 or scenario.payload or not scenario.noise
+        if shifts or scenario.friction is not None or scenario.delay is not None:
+            raise ValueError(
+                f"Scenario {scenario.name!r}: randomized physics replaces the model; allowed: no "
+                "spring_scale, friction, delay, payload or noise change beside it"
+            )
+        from hexapod_mjx.envs.randomize import RandomizationParams, sample_variation
+
+        keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), 2), robots)
+        batch = jax.vmap(lambda k: sample_variation(k, sim, RandomizationParams()))(keys)
+    else:
+        one = scenario_variation(sim, scenario)
+        batch = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (robots, *x.shape)), one)
+    if scenario.slope:
+        gravity = slope_gravity(scenario.slope, np.asarray(headings, float) + scenario.uphill)
+        batch = batch.replace(gravity=jnp.asarray(gravity, batch.gravity.dtype))
+    return batch
+
+
 def push_forces(
     scenario: Scenario, ticks: int, robots: int, dt: float, cycle_time: float, seed: int
 ) -> np.ndarray:
-    """Horizontal pushes (ticks, robots, 3) N: every `PUSH_PERIOD` s from 2 s on, each robot is
-    pushed for `PUSH_SECONDS` in a random direction at a random time within one gait cycle, so
-    the pushes meet the gait at random phases. Zeros without ``push_force``."""
+    """Horizontal pushes (ticks, robots, 3) N: from `PUSH_START` on, every ``push_period`` s (or
+    once), each robot is pushed with ``push_impulse`` / `PUSH_SECONDS` for `PUSH_SECONDS` in a
+    random direction at a random time within one gait cycle, so the pushes meet the gait at
+    random phases; periodic pushes stop 1.5 s before the end. Zeros without ``push_impulse``."""
     force = np.zeros((ticks, robots, 3), np.float32)
-    if scenario.push_force <= 0:
+    if scenario.push_impulse <= 0:
         return force
     rng = np.random.default_rng(seed)
     length = int(round(PUSH_SECONDS / dt))
-    for start in np.arange(2.0, ticks * dt - 1.5, PUSH_PERIOD):
+    if scenario.push_period is None:
+        starts = np.array([PUSH_START])
+    else:
+        starts = np.arange(PUSH_START, ticks * dt - 1.5, scenario.push_period)
+    push = scenario.push_impulse / PUSH_SECONDS
+    for start in starts:
         for r in range(robots):
             t0 = int(round((start + rng.uniform(0.0, cycle_time)) / dt))
             angle = rng.uniform(-np.pi, np.pi)
-            force[t0 : t0 + length, r, :2] = scenario.push_force * np.array([np.cos(angle), np.sin(angle)])
+            force[t0 : t0 + length, r, :2] = push * np.array([np.cos(angle), np.sin(angle)])
     return force
 
 
@@ -319,13 +507,20 @@ def only_standing(values: dict[str, np.ndarray], ok: np.ndarray) -> dict[str, np
 
 
 def scenario_metrics(
-    ctrl: walking.WalkingController, series: WalkSeries, command: np.ndarray, mass: np.ndarray
+    ctrl: walking.WalkingController,
+    series: WalkSeries,
+    command: np.ndarray,
+    mass: np.ndarray,
+    gravity: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """The battery's metrics, one value per robot, from one scenario's series.
 
     Args:
       ctrl: the controller (its robot, gait cycle). series: NumPy `WalkSeries` (ticks, robots).
       command: (ticks, 3) commanded (vx, vy, yaw_rate). mass: (robots,) each robot's true mass.
+      gravity: (robots, 3) each robot's gravity (`PhysicsVariation.gravity`), None for -g z. On a
+        slope positions, speeds and tilt are the floor frame's and the stability margin projects
+        the centre of mass and the feet along gravity (`metrics.project_along`).
 
     Returns:
       {metric: (robots,)} keyed as `METRIC_UNITS`. The first gait cycle is skipped. A robot that
@@ -344,8 +539,11 @@ def scenario_metrics(
     p_el = actuator.power_drawn(series.motor_current[s], series.motor_velocity[s], act).mean(axis=0)
     swing = M.swing_tracking_error(series.joint_error[s], series.stance_weight[s])
     every = slice(skip, None, 5)  # the support polygon every 20 ms
+    g = np.array([0.0, 0.0, -1.0]) if gravity is None else np.asarray(gravity)[None, :]
     margin = M.static_stability_margin(
-        series.com[every, :, :2], series.feet[every, :, :, :2], series.foot_contact[every]
+        M.project_along(series.com[every], g),
+        M.project_along(series.feet[every], g[..., None, :]),
+        series.foot_contact[every],
     )
     out = {
         **pose,
@@ -366,6 +564,12 @@ def scenario_metrics(
         "saturated_fraction": series.saturated[s].any(axis=-1).mean(axis=0),
     }
     return only_standing({k: out[k] for k in METRIC_UNITS}, ok)
+
+
+def summarize_metrics(values: dict[str, np.ndarray]) -> dict[str, dict[str, float | int]]:
+    """{metric: {mean, std, n}} of per-robot metrics (`metrics.summarize`), survival with its 95 %
+    Wilson interval (`metrics.summarize_survival`)."""
+    return {k: (M.summarize_survival(v) if k == "survival" else M.summarize(v)) for k, v in values.items()}
 
 
 # --- running -------------------------------------------------------------------------------------
@@ -401,10 +605,15 @@ def run_group(
     joint = dataclasses.replace(ctrl.joint, feedforward=ctrl.joint.feedforward and group[0].feedforward)
     ctrl = dataclasses.replace(ctrl, robot=robot, joint=joint)
     sim = HexapodSim(robot, engine=engine)
-    n, dt = size.robots, robot.sim.ctrl_dt
-    ticks = int(round(size.seconds / dt))
-    per_robot = [scenario_variation(sim, s) for s in group for _ in range(n)]
-    variation = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *per_robot)
+    n, seconds = size.tier(group[0].tier)
+    dt = robot.sim.ctrl_dt
+    ticks = int(round(seconds / dt))
+    # the start headings of the robots walk_rollouts starts (the same poses): slopes are set from them
+    headings = np.asarray(yaw_from_quat(initial_poses(sim, n * len(group), seed)[:, 3:7]))
+    per_scenario = [
+        scenario_variations(sim, s, headings[i * n : (i + 1) * n], seed + i) for i, s in enumerate(group)
+    ]
+    variation = jax.tree_util.tree_map(lambda *x: jnp.concatenate(x), *per_scenario)
     force = np.concatenate(
         [push_forces(s, ticks, n, dt, ctrl.gait.cycle_time, seed + i) for i, s in enumerate(group)], axis=1
     )
@@ -412,7 +621,7 @@ def run_group(
     _, series = walk_rollouts(
         ctrl,
         [list(s.segments) for s in group],
-        size.seconds,
+        seconds,
         n,
         seed,
         sim,
@@ -421,16 +630,18 @@ def run_group(
         policy=policy,
     )
     log(
-        f"{name}: {len(group)} scenarios x {n} robots x {size.seconds:g} s "
-        f"in {time.perf_counter() - start:.1f} s"
+        f"{name}: {', '.join(s.name for s in group) if len(group) < 3 else f'{len(group)} scenarios'} "
+        f"x {n} robots x {seconds:g} s in {time.perf_counter() - start:.1f} s"
     )
     mass = np.asarray(variation.body_mass).sum(axis=-1)
+    gravity = np.asarray(variation.gravity)
     out = {}
     for i, s in enumerate(group):
-        part = jax.tree_util.tree_map(lambda x, i=i: x[:, i * n : (i + 1) * n], series)
+        rows = slice(i * n, (i + 1) * n)
+        part = jax.tree_util.tree_map(lambda x, rows=rows: x[:, rows], series)
         command = np.asarray(command_schedule(ctrl, list(s.segments), ticks).velocity)
-        values = scenario_metrics(ctrl, part, command, mass[i * n : (i + 1) * n])
-        summary = {k: M.summarize(v) for k, v in values.items()}
+        values = scenario_metrics(ctrl, part, command, mass[rows], gravity[rows])
+        summary = summarize_metrics(values)
         keep = s.name in KEEP_SERIES
         forces = force[:, i * n : (i + 1) * n] if keep else None
         out[s.name] = ScenarioResult(s, summary, part if keep else None, forces)
@@ -464,7 +675,12 @@ def run_battery(
     results: dict[str, ScenarioResult] = {}
     for name, group in groups.items():
         start = time.perf_counter()
-        results.update(run_group(ctrl, group, size, seed, log, policy, engine))
+        # the hard tier in batches of at most HARD_BATCH robots (their series are held at once),
+        # one after another on the same compiled program
+        per = len(group) if group[0].tier == "standard" else max(1, HARD_BATCH // size.hard_robots)
+        batches = [group[i : i + per] for i in range(0, len(group), per)]
+        for batch in batches:
+            results.update(run_group(ctrl, batch, size, seed, log, policy, engine))
         timings[f"group_{name}_s"] = time.perf_counter() - start
     start = time.perf_counter()
     flat = groups["flat"]
@@ -482,9 +698,7 @@ def run_battery(
         twin,
         noise=False,
     )
-    results["sim_to_sim_c"] = ScenarioResult(
-        c_scenario, {k: M.summarize(v) for k, v in values.items()}, series
-    )
+    results["sim_to_sim_c"] = ScenarioResult(c_scenario, summarize_metrics(values), series)
     timings["sim_to_sim_c_s"] = time.perf_counter() - start
     log(f"sim-to-sim: C MuJoCo {len(poses)} robots x {size.seconds:g} s in {timings['sim_to_sim_c_s']:.1f} s")
     return results, timings

@@ -190,14 +190,14 @@ def _run_runtime(
     size: battery.BatterySize, seed: int, log: Callable[[str], None]
 ) -> tuple[dict[str, battery.ScenarioResult], dict[str, Any]]:
     """The runtime's nominal walk: `size.sim_to_sim_robots` robots (one process, C MuJoCo)."""
-    from hexapod_mjx.eval import metrics, runtime_eval
+    from hexapod_mjx.eval import runtime_eval
 
     start = time.perf_counter()
     controller = _runtime_controller_file()
     values = runtime_eval.runtime_nominal_walk(controller, size.seconds, size.sim_to_sim_robots, seed)
     scenario = next(s for s in battery.scenarios(size) if s.name == "nominal")
     scenario = dataclasses.replace(scenario, what=f"{scenario.what}, run by the exported runtime on C MuJoCo")
-    summary = {k: metrics.summarize(v) for k, v in values.items()}
+    summary = battery.summarize_metrics(values)
     elapsed = time.perf_counter() - start
     log(f"runtime: {size.sim_to_sim_robots} robots x {size.seconds:g} s (after bring-up) in {elapsed:.1f} s")
     return {"nominal": battery.ScenarioResult(scenario, summary, None)}, {"runtime_s": elapsed}

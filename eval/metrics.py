@@ -33,6 +33,33 @@ def summarize(values: np.ndarray) -> dict[str, float | int]:
     return {"mean": float(v.mean()), "std": float(v.std()), "n": int(v.size)}
 
 
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The Wilson score interval of a proportion (95 % for z = 1.96): `successes` of `n` trials
+    -> (low, high); (nan, nan) for n = 0. Unlike mean +- z std it stays within [0, 1] and is not
+    empty at 0 or n successes."""
+    if n == 0:
+        return float("nan"), float("nan")
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z / (1 + z * z / n) * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return float(max(0.0, centre - half)), float(min(1.0, centre + half))
+
+
+def summarize_survival(survival: np.ndarray) -> dict[str, float | int]:
+    """`summarize` of a 0/1 survival per robot, with its 95 % Wilson interval (ci_low, ci_high)."""
+    out = summarize(survival)
+    low, high = wilson_interval(int(round(out["mean"] * out["n"])) if out["n"] else 0, out["n"])
+    return {**out, "ci_low": low, "ci_high": high}
+
+
+def project_along(points: np.ndarray, gravity: np.ndarray) -> np.ndarray:
+    """Points (..., 3) projected along `gravity` (3,) (broadcast) onto the plane z = 0: their
+    (x, y) there, (..., 2). For gravity along -z, just (x, y); on a slope (gravity tilted, the
+    floor's frame) the support polygon and the centre of mass as gravity sees them."""
+    g = np.asarray(gravity, float)
+    return points[..., :2] - points[..., 2:3] * g[..., :2] / g[..., 2:3]
+
+
 def rms(x: np.ndarray, axis: int = 0) -> np.ndarray:
     """Root mean square along `axis`: sqrt(mean(x^2))."""
     return np.sqrt(np.mean(np.square(x), axis=axis))

@@ -142,6 +142,36 @@ def plot_speeds(rows: dict[str, list[tuple[float, dict]]], path: str, dpi: int =
     _save(fig, path, dpi)
 
 
+def plot_survival_curve(
+    curves: dict[str, list[tuple[float, dict]]], mass: float, path: str, dpi: int = 80
+) -> None:
+    """Survival against push impulse, one line per controller, with 95 % intervals.
+
+    Args:
+      curves: {controller: [(impulse N s, survival summary {mean, ci_low, ci_high, n}), ...]}.
+      mass: kg, for the velocity-change axis on top (impulse / mass).
+    """
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6, 3.4), constrained_layout=True)
+    for name, rows in curves.items():
+        rows = sorted(rows, key=lambda r: r[0])
+        j = np.array([r[0] for r in rows])
+        mean = np.array([r[1]["mean"] for r in rows])
+        low = mean - np.array([r[1].get("ci_low", np.nan) for r in rows])
+        high = np.array([r[1].get("ci_high", np.nan) for r in rows]) - mean
+        n = min(r[1]["n"] for r in rows)
+        ax.errorbar(j, mean, yerr=[low, high], marker="o", ms=3, capsize=2, lw=1, label=f"{name} (n={n})")
+    ax.axhline(0.5, color="k", lw=0.5, ls=":")
+    ax.set_xlabel("push impulse (N s), 0.1 s, random direction and gait phase")
+    ax.set_ylabel("survival")
+    ax.set_ylim(-0.03, 1.03)
+    top = ax.secondary_xaxis("top", functions=(lambda x: x / mass, lambda v: v * mass))
+    top.set_xlabel(f"velocity change (m/s) of the {mass:g} kg robot")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    _save(fig, path, dpi)
+
+
 def _mean(summary: dict, scenario: str, metric: str) -> float:
     """A summary's mean, NaN where the controller has no such scenario or metric."""
     return summary.get(scenario, {}).get(metric, {}).get("mean", float("nan"))

@@ -4,7 +4,8 @@
 
 * ``report.html``: every table and figure, images embedded as base64 (readable offline, one file);
 * ``report.md``: the same tables with the figures as files next to it;
-* ``metrics.json``: controller -> scenario -> metric -> {mean, std, n};
+* ``metrics.json``: controller -> scenario -> metric -> {mean, std, n}, survival with its 95 %
+  Wilson interval (ci_low, ci_high);
 * ``run.json``: what ran (battery size, seed, scenarios, controllers and skip reasons, metric
   units, timings, package versions);
 * the figures (PNG) and ``walk.gif``: the nominal walk rendered offscreen (`eval.render`).
@@ -54,6 +55,15 @@ def fmt(stat: dict[str, float | int] | None) -> str:
     if stat is None or stat["n"] == 0 or not math.isfinite(stat["mean"]):
         return "n/a"
     return f"{stat['mean']:.3g} ± {stat['std']:.2g}"
+
+
+def fmt_survival(stat: dict[str, float | int] | None) -> str:
+    """ "mean [low, high]" with the 95 % Wilson interval; "n/a" without robots."""
+    if stat is None or stat["n"] == 0:
+        return "n/a"
+    if "ci_low" not in stat:
+        return f"{stat['mean']:.2f} (n={stat['n']})"
+    return f"{stat['mean']:.2f} [{stat['ci_low']:.2f}, {stat['ci_high']:.2f}]"
 
 
 def summaries(evaluation: Evaluation) -> dict[str, Summary]:
@@ -134,12 +144,69 @@ def reference_rows(s: Summary) -> list[tuple[str, str, str, str]]:
             f"{fmt(_get(s, top_name, 'froude'))} at top speed" if top_name else "not run",
         ),
         (
+            "push recovery: survival at about 0.95 m/s of velocity change",
+            "legged_gym: base velocity set to +-1 m/s in x/y every 15 s; Playground Go1: kicks of "
+            "up to about 0.95 m/s",
+            "legged_gym; MuJoCo Playground (push protocols table)",
+            f"{fmt_survival(_get(s, ANCHOR_PUSH, 'survival'))} ({ANCHOR_PUSH}, 95 % interval)"
+            if _get(s, ANCHOR_PUSH, "survival")
+            else "not run",
+        ),
+        (
             "cost of transport (electrical, I^2 R included)",
             "MIT Cheetah 0.5, iSprawl 1.7, BigDog 15",
             "published landmarks",
             f"{fmt(_get(s, 'nominal', 'cot_electrical'))} nominal"
             + (f", {fmt(cot.get(cheapest))} lowest ({cheapest})" if cheapest else ""),
         ),
+    ]
+
+
+ANCHOR_PUSH = "hard_push_9Ns"  # 9 N s: 0.95 m/s to the 9.48 kg robot, Playground's largest kick
+
+
+def push_protocol_rows(size: battery.BatterySize) -> list[list[str]]:
+    """(protocol, push, impulse on this robot, velocity change, when, trials) of the battery's
+    pushes beside legged_gym's and MuJoCo Playground's, each stated as impulse and velocity
+    change of this robot (`battery.ROBOT_MASS`)."""
+    m = battery.ROBOT_MASS
+    hard = battery.HARD_PUSH_IMPULSES
+    return [
+        [
+            "this battery, push",
+            f"{battery.PUSH_IMPULSE / battery.PUSH_SECONDS:g} N for {battery.PUSH_SECONDS:g} s, random "
+            "horizontal direction",
+            f"{battery.PUSH_IMPULSE:g}",
+            f"{battery.PUSH_IMPULSE / m:.2f}",
+            f"every {battery.PUSH_PERIOD:g} s from {battery.PUSH_START:g} s, each at a random time "
+            "within one gait cycle (random phase)",
+            f"{size.robots} robots x {size.seconds:g} s",
+        ],
+        [
+            "this battery, hard tier",
+            f"{hard[0] / battery.PUSH_SECONDS:g}-{hard[-1] / battery.PUSH_SECONDS:g} N for "
+            f"{battery.PUSH_SECONDS:g} s, random horizontal direction",
+            ", ".join(f"{j:g}" for j in hard),
+            f"{hard[0] / m:.2f}-{hard[-1] / m:.2f}",
+            f"once per robot at {battery.PUSH_START:g} s plus up to one gait cycle (random phase)",
+            f"{size.hard_robots} robots per impulse x {size.hard_seconds:g} s",
+        ],
+        [
+            "legged_gym (push_robots)",
+            "base velocity set to U(-1, 1) m/s in x and in y, instantaneous",
+            f"up to {m:.1f} per axis ({m * 2**0.5:.1f} diagonal)",
+            "up to 1 per axis",
+            "every 15 s",
+            "every training episode",
+        ],
+        [
+            "MuJoCo Playground (Go1 joystick kicks)",
+            "a velocity kick of the base, random direction",
+            f"up to about {0.95 * m:.1f}",
+            "up to about 0.95",
+            "at random intervals while training",
+            "every training episode",
+        ],
     ]
 
 
@@ -164,6 +231,23 @@ def write_figures(
         "every scenario.",
         lambda p: plots.plot_scenarios(summaries(evaluation), p, dpi=dpi),
     )
+    curves = {
+        c: [
+            (r.scenario.push_impulse, r.summary["survival"])
+            for n, r in per.items()
+            if n.startswith("hard_push_")
+        ]
+        for c, per in evaluation.results.items()
+    }
+    curves = {c: rows for c, rows in curves.items() if rows}
+    if curves:
+        add(
+            "survival_curve.png",
+            "Survival against push impulse (hard tier)",
+            "Fraction of robots standing after one push of the stated impulse (0.1 s, random direction, "
+            "random gait phase), with 95 % Wilson intervals; the top axis is the velocity change.",
+            lambda p: plots.plot_survival_curve(curves, battery.ROBOT_MASS, p, dpi=dpi),
+        )
     full = [n for n, per in evaluation.results.items() if "sim_to_sim_c" in per]  # ran the whole battery
     if not full:
         notes.append("no controller ran the whole battery: only the scenario figure is drawn")
@@ -209,8 +293,8 @@ def write_figures(
     add(
         "push.png",
         "Push recovery",
-        f"{name}: roll and pitch of every robot of the push scenario; pushes of {battery.PUSH_FORCE:g} N for "
-        f"{battery.PUSH_SECONDS:g} s shaded.",
+        f"{name}: roll and pitch of every robot of the push scenario; pushes of "
+        f"{battery.push_text(battery.PUSH_IMPULSE)} shaded.",
         lambda p: plots.plot_push(ctrl, push.series, push.force, p, dpi=dpi),
     )
     add(
@@ -293,6 +377,15 @@ def report_tables(evaluation: Evaluation) -> list[tuple[str, str, list[str], lis
                 [list(r) for r in reference_rows(per)],
             )
         )
+    tables.append(
+        (
+            "Push protocols beside the anchors",
+            "Each push as impulse on this robot (N s) and velocity change (impulse / "
+            f"{battery.ROBOT_MASS:g} kg), with its duration, direction, phase and trials.",
+            ["protocol", "push", "impulse (N s)", "velocity change (m/s)", "when", "trials"],
+            push_protocol_rows(evaluation.size),
+        )
+    )
     any_results = next(iter(evaluation.results.values()), {})
     tables.append(
         (
@@ -303,13 +396,38 @@ def report_tables(evaluation: Evaluation) -> list[tuple[str, str, list[str], lis
             [[n, r.scenario.what] for n, r in any_results.items()],
         )
     )
+    hard = [n for n, r in any_results.items() if r.scenario.tier == "hard"]
+    if hard:
+        tables.append(
+            (
+                "Hard tier: survival",
+                "Fraction of robots that did not fall, with its 95 % Wilson interval, "
+                f"{evaluation.size.hard_robots} robots per scenario x {evaluation.size.hard_seconds:g} s "
+                f"(seeds from {evaluation.seed}).",
+                ["scenario", *s],
+                [[sc, *(fmt_survival(s[c].get(sc, {}).get("survival")) for c in s)] for sc in hard],
+            )
+        )
+        survivors = ("speed_mps", "velocity_tracking_rms_mps", "cot_electrical")
+        tables.append(
+            (
+                "Hard tier: the survivors",
+                "Speed, velocity tracking and electrical cost of transport of the robots that did not fall, "
+                "mean ± std, per controller.",
+                ["scenario", *(f"{c}: {m}" for c in s for m in survivors)],
+                [[sc, *(fmt(s[c].get(sc, {}).get(m)) for c in s for m in survivors)] for sc in hard],
+            )
+        )
     for name, per in s.items():
         tables.append(
             (
                 f"Key metrics: {name}",
                 "mean ± std over the robots that did not fall (survival: over all).",
                 ["scenario", *KEY_METRICS],
-                [[sc, *(fmt(m.get(k)) for k in KEY_METRICS)] for sc, m in per.items()],
+                [
+                    [sc, *((fmt_survival if k == "survival" else fmt)(m.get(k)) for k in KEY_METRICS)]
+                    for sc, m in per.items()
+                ],
             )
         )
     if len(s) > 1:
@@ -326,7 +444,16 @@ def report_tables(evaluation: Evaluation) -> list[tuple[str, str, list[str], lis
                     f"Side by side: {metric}",
                     battery.METRIC_UNITS[metric],
                     ["scenario", *s],
-                    [[sc, *(fmt(s[c].get(sc, {}).get(metric)) for c in s)] for sc in scen],
+                    [
+                        [
+                            sc,
+                            *(
+                                (fmt_survival if metric == "survival" else fmt)(s[c].get(sc, {}).get(metric))
+                                for c in s
+                            ),
+                        ]
+                        for sc in scen
+                    ],
                 )
             )
     for name, per in s.items():
@@ -404,7 +531,9 @@ def write_report(
         f"{'' if size.terrain else ' (--quick: no terrain or feedforward-off scenarios)'}; "
         f"controllers evaluated: {', '.join(evaluation.results)}"
         + (f"; skipped: {', '.join(evaluation.skipped)}" if evaluation.skipped else "")
-        + ". Full numbers: metrics.json (controller -> scenario -> metric -> {mean, std, n})."
+        + f"; hard tier: {size.hard_robots} robots per scenario, {size.hard_seconds:g} s each"
+        + ". Full numbers: metrics.json (controller -> scenario -> metric -> {mean, std, n}; survival "
+        "also ci_low, ci_high: its 95 % Wilson interval)."
     )
     md = [f"# {title}", "", intro, ""]
     page = [

@@ -17,7 +17,7 @@ import numpy as np
 
 from hexapod_mjx import constants as C
 from hexapod_mjx.mjx_import import mjx
-from hexapod_mjx.model import VARIED_FIELDS, build_model, model_indices
+from hexapod_mjx.model import OPTION_FIELDS, VARIED_FIELDS, build_model, model_indices, varied_arrays
 from hexapod_mjx.params import HexapodParams
 
 
@@ -57,11 +57,13 @@ class MjxEngine:
 
     def nominal_model(self) -> tuple[jax.Array, ...]:
         """The model's varied arrays as built (`VARIED_FIELDS`)."""
-        return tuple(getattr(self.model, f) for f in VARIED_FIELDS)
+        return varied_arrays(self.model)
 
     def model_for(self, variation) -> mjx.Model:
         """The MJX model with one robot's varied arrays (traced fields are fine: vmap, grad)."""
-        return self.model.replace(**{f: getattr(variation, f) for f in VARIED_FIELDS})
+        fields = {f: getattr(variation, f) for f in VARIED_FIELDS}
+        options = self.model.opt.replace(**{f: fields.pop(f) for f in OPTION_FIELDS})
+        return self.model.replace(opt=options, **fields)
 
     def init(self, model: mjx.Model, qpos: jax.Array) -> mjx.Data:
         """One robot at rest at `qpos`, kinematics and sensors computed (`mjx.forward`)."""

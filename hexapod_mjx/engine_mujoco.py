@@ -19,7 +19,8 @@ are detected but excluded from the solver, so the contact sensors see a foot as 
 robot turns non-finite and is flagged by the simulator, as with MJX, instead of jumping back to
 its model's reference pose).
 
-Per-robot physics (domain randomization, `sim.PhysicsVariation`): each call receives every
+Per-robot physics (domain randomization and the battery's slopes, `sim.PhysicsVariation`: the
+`model.VARIED_FIELDS`, gravity among them): each call receives every
 robot's varied model arrays and keeps one C model per robot of each batch size; only rows
 that changed since the last call with that batch size are written. Like MJX with `HexapodSim.model_for`, the
 body masses' derived subtree masses follow the masses, the other derived constants (``mj_setConst``)
@@ -48,7 +49,7 @@ from mujoco import rollout
 
 from hexapod_mjx import constants as C
 from hexapod_mjx import scaleout
-from hexapod_mjx.model import VARIED_FIELDS, hexapod_mjcf, model_indices
+from hexapod_mjx.model import VARIED_FIELDS, hexapod_mjcf, model_indices, varied_arrays
 from hexapod_mjx.params import HexapodParams
 
 CONTACT_DISTANCE = C.CONTACT_DISTANCE
@@ -155,12 +156,13 @@ class _RobotModels:
             changed |= np.any((new != old).reshape(batch, -1), axis=1)
         for i in np.flatnonzero(changed):
             m = self.models[i]
-            friction, mass, inertia, ipos, stiffness = (a[i] for a in arrays)
+            friction, mass, inertia, ipos, stiffness, gravity = (a[i] for a in arrays)
             m.pair_friction[:] = friction
             m.body_mass[:] = mass
             m.body_inertia[:] = inertia
             m.body_ipos[:] = ipos
             m.tendon_stiffness[:] = stiffness
+            m.opt.gravity[:] = gravity
             m.body_subtreemass[:] = subtree_mass(mass, parents)
             for store, a in zip(self.arrays, arrays, strict=True):
                 store[i] = a[i]
@@ -211,7 +213,7 @@ class MujocoEngine:
         self.actuator_ids = index.actuator_ids
         self.home_qpos = np.array(m.key(C.HOME_KEY).qpos)
         self._placeholder = np.concatenate([[0.0], self.home_qpos, np.zeros(m.nv)])
-        self.nominal_arrays = tuple(np.array(getattr(m, f), np.float64) for f in VARIED_FIELDS)
+        self.nominal_arrays = tuple(np.array(a, np.float64) for a in varied_arrays(m))
         # One thread: the calling thread steps the batch (no pool to hand it to: measured faster).
         self._pool = rollout.Rollout(nthread=0 if self.threads == 1 else self.threads)
         weakref.finalize(self, self._pool.close)

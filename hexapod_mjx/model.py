@@ -405,8 +405,15 @@ def model_indices(m: mujoco.MjModel) -> ModelIndices:
     )
 
 
-# The model arrays a robot's `sim.PhysicsVariation` replaces (domain randomization), MuJoCo's names.
-VARIED_FIELDS = ("pair_friction", "body_mass", "body_inertia", "body_ipos", "tendon_stiffness")
+# The model arrays a robot's `sim.PhysicsVariation` replaces (domain randomization, the battery's
+# slopes), MuJoCo's names; those of `OPTION_FIELDS` live in the model's options (``model.opt``).
+VARIED_FIELDS = ("pair_friction", "body_mass", "body_inertia", "body_ipos", "tendon_stiffness", "gravity")
+OPTION_FIELDS = ("gravity",)
+
+
+def varied_arrays(model: Any) -> tuple[Any, ...]:
+    """The `VARIED_FIELDS` arrays of a C MuJoCo `MjModel` or an `mjx.Model`, in that order."""
+    return tuple(getattr(model.opt if f in OPTION_FIELDS else model, f) for f in VARIED_FIELDS)
 
 
 def build_model(params: HexapodParams | None = None) -> mujoco.MjModel:

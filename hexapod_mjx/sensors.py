@@ -6,7 +6,7 @@ same physics state:
 
 * encoders (thesis ch. 3, 6.2.3 "hardware interfaces"): an angle becomes an integer count of
   2 pi / counts_per_rev steps, and the virtual encoder turns counts back into an angle;
-* the inclinometer: roll and pitch (Z-Y-X Euler) of the torso quaternion;
+* the inclinometer: roll and pitch (Z-Y-X Euler) of the torso against gravity (`inclination`);
 * the actuation delay (section 7.1.1, about 9 ms): a delay line over the commands of the last
   physics steps, linearly interpolated for delays that are not a whole number of steps.
 """
@@ -39,6 +39,37 @@ def roll_pitch_from_quat(quat: Any, xp: Any = np) -> Any:
     roll = xp.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     pitch = xp.arcsin(xp.clip(2 * (w * y - z * x), -1.0, 1.0))
     return xp.stack([roll, pitch], axis=-1)
+
+
+def quat_multiply(a: Any, b: Any, xp: Any = np) -> Any:
+    """The Hamilton product a b of (w, x, y, z) quaternions (..., 4): rotation b, then a."""
+    aw, ax, ay, az = (a[..., i] for i in range(4))
+    bw, bx, by, bz = (b[..., i] for i in range(4))
+    return xp.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
+
+
+def level_quat(gravity: Any, xp: Any = np) -> Any:
+    """The shortest rotation (w, x, y, z) that turns the direction against `gravity` (3,) into
+    +z: from the world into the frame an inclinometer measures tilt in. Exactly (1, 0, 0, 0) for
+    gravity along -z (the half-way quaternion (1 + u.z, u x z) / norm, u = -gravity / |gravity|)."""
+    up = -gravity / xp.sqrt(xp.sum(gravity * gravity))
+    q = xp.stack([1.0 + up[2], up[1], -up[0], 0.0 * up[0]])
+    return q / xp.sqrt(xp.sum(q * q))
+
+
+def inclination(quat: Any, gravity: Any, xp: Any = np) -> Any:
+    """The inclinometer: roll and pitch (Z-Y-X Euler) of a body (world quaternion `quat`)
+    against gravity (3,), (2,). With gravity along -z this is `roll_pitch_from_quat` bit for bit;
+    on a slope (the floor's frame, gravity tilted) it is the body's tilt from the horizontal."""
+    return roll_pitch_from_quat(quat_multiply(level_quat(gravity, xp), quat, xp), xp)
 
 
 def delay_history_length(max_delay: float, sim_dt: float) -> int:

@@ -104,6 +104,9 @@ class PhysicsVariation:
     body_inertia: jax.Array  # (nbody, 3) principal inertia, kg m^2
     body_ipos: jax.Array  # (nbody, 3) centre of mass in the body frame, m
     tendon_stiffness: jax.Array  # (18,) SEA spring k_s per joint, N m/rad
+    # (3,) m/s^2, world frame (MuJoCo's opt.gravity). A slope is the flat floor with gravity
+    # tilted: the world is the floor's frame; the inclinometer reads tilt against gravity.
+    gravity: jax.Array
     torque_constant_scale: jax.Array  # () multiplies ActuatorParams.torque_constant (k_t = k_e)
     delay: jax.Array  # () actuation delay, s (<= ActuatorParams.max_delay)
     noise_scale: jax.Array  # () multiplies every IMU noise standard deviation
@@ -326,7 +329,7 @@ class HexapodSim:
         sensordata = self.engine.sensordata(data)
         gyro = sensordata[self.gyro_adr : self.gyro_adr + 3]
         accel = sensordata[self.accel_adr : self.accel_adr + 3]
-        roll_pitch = roll_pitch_from_quat(self.engine.torso_quat(data))
+        roll_pitch = sensors.inclination(self.engine.torso_quat(data), variation.gravity, jnp)
         return Readings(
             joint_angle=quantize(data.qpos[self.link_qpos], sp.joint_encoder_counts / coarse),
             motor_angle=quantize(data.qpos[self.rotor_qpos], motor_counts),

@@ -89,13 +89,16 @@ def test_engine_matches_a_one_robot_c_mujoco_loop(sim):
 
 
 def test_each_robot_steps_its_own_physics(sim):
-    """Domain randomization: robot 1 is heavier, has stiffer springs and less friction; each
-    robot matches the reference loop on a C model with its own arrays (and subtree masses)."""
+    """Domain randomization: robot 1 is heavier, has stiffer springs and less friction and
+    stands on a 3 degree slope (gravity tilted); each robot matches the reference loop on a C
+    model with its own arrays (and subtree masses)."""
     nominal = sim.nominal_variation()
+    tilted = 9.81 * np.array([-np.sin(np.radians(3.0)), 0.0, -np.cos(np.radians(3.0))])
     heavy = nominal.replace(
         body_mass=nominal.body_mass.at[sim.torso_id].multiply(1.3),
         tendon_stiffness=nominal.tendon_stiffness * 1.2,
         pair_friction=nominal.pair_friction.at[:, :2].set(0.5),
+        gravity=jnp.asarray(tilted, nominal.gravity.dtype),
     )
     variation = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), nominal, heavy)
     currents = _currents(TICKS)
@@ -104,6 +107,7 @@ def test_each_robot_steps_its_own_physics(sim):
     model.body_mass[:] = np.asarray(heavy.body_mass, np.float64)
     model.tendon_stiffness[:] = np.asarray(heavy.tendon_stiffness, np.float64)
     model.pair_friction[:] = np.asarray(heavy.pair_friction, np.float64)
+    model.opt.gravity[:] = np.asarray(heavy.gravity, np.float64)
     derived = build_model(PARAMS)  # the subtree masses from MuJoCo's own mj_setConst, nothing else:
     derived.body_mass[:] = model.body_mass  # the engine, as MJX, keeps the other constants nominal
     mujoco.mj_setConst(derived, mujoco.MjData(derived))
@@ -113,6 +117,31 @@ def test_each_robot_steps_its_own_physics(sim):
     assert np.abs(reference_heavy[-1, :3] - reference_nominal[-1, :3]).max() > 1e-3  # it matters
     assert np.abs(qpos[:, 0, :3] - reference_nominal[:, :3]).max() < POSITION_TOL
     assert np.abs(qpos[:, 1, :3] - reference_heavy[:, :3]).max() < POSITION_TOL
+
+
+def test_on_a_slope_the_imu_reads_gravity_not_the_floor(sim):
+    """Gravity tilted 10 degrees (a slope rising along the robot's +x): dropped level onto the
+    floor the inclinometer reads 10 degrees nose up, and standing on it its reading is the
+    torso's tilt in a world where the floor is rotated by the slope; the MJX engine's model
+    takes the same gravity (the dynamics per robot: `test_each_robot_steps_its_own_physics`)."""
+    a = np.radians(10.0)
+    nominal = sim.nominal_variation().replace(noise_scale=jnp.zeros(()))
+    slope = nominal.replace(gravity=jnp.asarray(9.81 * np.array([-np.sin(a), 0.0, -np.cos(a)]), jnp.float32))
+    variation = jax.tree_util.tree_map(lambda x, y: jnp.stack([x, y]), nominal, slope)
+    state = sim.reset(jax.random.PRNGKey(0), 2, variation)
+    assert abs(float(state.readings.roll_pitch[1, 1]) + a) < 1e-3  # dropped level onto the floor
+    hold = jnp.asarray(np.repeat(_currents(1)[:1], 2, axis=0), jnp.float32)
+    state = jax.jit(lambda s: jax.lax.fori_loop(0, 100, lambda _, s: sim.step(s, hold), s))(state)
+    readings = state.readings  # standing on the hold currents after 0.4 s
+    roll_pitch = np.asarray(readings.roll_pitch)
+    quat = np.asarray(sim.torso_quat(state.data), np.float64)
+    assert np.abs(roll_pitch[0] - sensors.roll_pitch_from_quat(quat[0])).max() < 1e-6  # flat
+    # the slope in a real world: the floor rises along +x, rotated by -a about y; the torso there
+    world = np.zeros(4)
+    mujoco.mju_mulQuat(world, np.array([np.cos(-a / 2), 0.0, np.sin(-a / 2), 0.0]), quat[1])
+    assert np.allclose(roll_pitch[1], sensors.roll_pitch_from_quat(world), atol=1e-5)
+    mjx_model = HexapodSim(PARAMS).model_for(slope)
+    assert np.array_equal(np.asarray(mjx_model.opt.gravity), np.asarray(slope.gravity))
 
 
 def test_walk_agrees_with_mjx(sim):

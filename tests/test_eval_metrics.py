@@ -149,3 +149,26 @@ def test_summary_peak_fraction_and_the_one_fall_criterion():
     height = np.array([0.29, 0.29, 0.1])
     tilt = np.array([[0.0, 0.1], [0.0, -0.6], [0.0, 0.0]])
     assert fallen(height, tilt, 0.295, task, xp=np).tolist() == [False, True, True]
+
+
+def test_wilson_interval_of_known_cases():
+    # published 95 % Wilson score intervals (Newcombe 1998, table I: 0/10 and 5/10 ...)
+    assert M.wilson_interval(0, 10) == pytest.approx((0.0, 0.2775), abs=1e-4)
+    assert M.wilson_interval(5, 10) == pytest.approx((0.2366, 0.7634), abs=1e-4)
+    assert M.wilson_interval(10, 10) == pytest.approx((0.7225, 1.0), abs=1e-4)
+    assert all(np.isnan(M.wilson_interval(0, 0)))
+    # 400 robots separate a survival of 0.5 from one of 0.6 (the battery's hard tier), 200 do not
+    assert M.wilson_interval(200, 400)[1] < M.wilson_interval(240, 400)[0]
+    assert M.wilson_interval(100, 200)[1] > M.wilson_interval(120, 200)[0]
+    s = M.summarize_survival(np.array([1.0, 1.0, 0.0, 1.0]))
+    assert s["n"] == 4 and s["mean"] == 0.75 and (s["ci_low"], s["ci_high"]) == M.wilson_interval(3, 4)
+
+
+def test_projection_along_tilted_gravity_onto_the_floor():
+    a = np.radians(10.0)
+    g = -9.81 * np.array([np.sin(a), 0.0, np.cos(a)])  # a slope rising along +x, floor frame
+    points = np.array([[0.1, 0.2, 0.3], [0.0, 0.0, 0.0]])
+    projected = M.project_along(points, g)
+    # a point h above the floor lands h tan(a) downhill (-x); on the floor it stays
+    assert np.allclose(projected, [[0.1 - 0.3 * np.tan(a), 0.2], [0.0, 0.0]])
+    assert np.array_equal(M.project_along(points, np.array([0.0, 0.0, -9.81])), points[:, :2])

@@ -7,6 +7,7 @@ mujoco loads, for the GIF; JAX's persistent cache as in conftest): about 1-2 min
 
 from __future__ import annotations
 
+import dataclasses
 import html
 import json
 import os
@@ -32,6 +33,7 @@ FIGURES = (
     "push.png",
     "sim_to_sim.png",
     "frf.png",
+    "survival_curve.png",
 )
 
 
@@ -81,11 +83,20 @@ def test_quick_report_writes_metrics_for_every_scenario(quick_report):
         assert metrics["residual"]["nominal"]["speed_mps"]["mean"] == pytest.approx(
             battery.NOMINAL_SPEED, rel=0.25
         )
+    tiers = {s.name: s.tier for s in battery.scenarios(battery.QUICK)}
     for scenario, values in per.items():
         assert set(values) == set(battery.METRIC_UNITS), scenario
-        assert values["survival"]["n"] == (1 if scenario == "sim_to_sim_c" else battery.QUICK.robots)
-        for stat in values.values():
-            assert set(stat) == {"mean", "std", "n"}
+        robots = battery.QUICK.tier(tiers[scenario])[0] if scenario in tiers else 1
+        assert values["survival"]["n"] == robots
+        for metric, stat in values.items():
+            interval = {"ci_low", "ci_high"} if metric == "survival" else set()
+            assert set(stat) == {"mean", "std", "n"} | interval
+        low, high = values["survival"]["ci_low"], values["survival"]["ci_high"]
+        assert 0.0 <= low <= values["survival"]["mean"] <= high <= 1.0
+    # the hard tier is hard: the largest push topples robots the smallest leaves standing
+    hard = [n for n, t in tiers.items() if t == "hard"]
+    assert {"hard_push_3Ns", "hard_push_18Ns", "hard_slope_up_10deg", "hard_friction_0.3"} <= set(hard)
+    assert per["hard_push_18Ns"]["survival"]["mean"] < per["hard_push_3Ns"]["survival"]["mean"] == 1.0
     assert all(per[s]["survival"]["mean"] == 1.0 for s in ("nominal", "speed_0.05", "speed_0.25", "payload"))
     # the commanded speeds come out in order, each within 25 % of its command up to 0.4 m/s
     speeds = [per[s]["speed_mps"]["mean"] for s in ("speed_0.05", "nominal", "speed_0.25", "speed_0.40")]
@@ -138,6 +149,11 @@ def test_markdown_summary_has_the_thesis_table_and_its_figures(quick_report):
         "joint tracking error, with feedforward",
         "top speed",
         "cost of transport",
+        "push recovery",
+        "Push protocols beside the anchors",
+        "legged_gym (push_robots)",
+        "Hard tier: survival",
+        "Hard tier: the survivors",
     ):
         assert row in md
     assert "0.033" in md and "0.010" in md and "RHex 0.55" in md
@@ -223,7 +239,7 @@ def test_payload_and_parameter_shifts_change_the_robot_as_stated():
     nominal = sim.nominal_variation()
     t = sim.torso_id
     segments = (Segment(0.0, vx=0.1),)
-    v = battery.scenario_variation(sim, battery.Scenario("p", "", segments, payload=True))
+    v = battery.scenario_variation(sim, battery.Scenario("p", "", segments, payload=battery.PAYLOAD_MASS))
     m0 = float(nominal.body_mass[t])
     assert float(v.body_mass[t]) == pytest.approx(m0 + battery.PAYLOAD_MASS)
     shift = np.asarray(v.body_ipos[t] - nominal.body_ipos[t])
@@ -247,7 +263,7 @@ def test_payload_and_parameter_shifts_change_the_robot_as_stated():
 
 
 def test_pushes_meet_the_gait_at_random_phases():
-    scenario = battery.Scenario("push", "", (Segment(0.0),), push_force=60.0)
+    scenario = battery.Scenario("push", "", (Segment(0.0),), push_impulse=6.0)
     dt, cycle = 0.004, 1.0
     force = battery.push_forces(scenario, ticks=2500, robots=8, dt=dt, cycle_time=cycle, seed=3)
     magnitude = np.linalg.norm(force, axis=-1)
@@ -282,3 +298,36 @@ def test_eval_options_are_checked_with_the_allowed_values(capsys):
     assert args.controllers == ["thesis", "gait.json"] and args.quick
     # "default", the thesis controller's name before the names of every command were one set
     assert parser.parse_args(["eval", "--controllers", "default,tuned"]).controllers == ["thesis", "tuned"]
+
+
+def test_one_push_per_robot_in_the_hard_tier_carries_its_impulse():
+    scenario = battery.Scenario("p", "", (Segment(0.0),), push_impulse=12.0, push_period=None, tier="hard")
+    dt = 0.004
+    force = battery.push_forces(scenario, ticks=2000, robots=16, dt=dt, cycle_time=1.2, seed=5)
+    impulse = np.linalg.norm(force.sum(axis=0), axis=-1) * dt  # one push each: |sum F dt|
+    assert np.allclose(impulse, 12.0, rtol=1e-5)
+    first = np.argmax(np.linalg.norm(force, axis=-1) > 0, axis=0) * dt
+    assert np.all((first >= battery.PUSH_START) & (first <= battery.PUSH_START + 1.2 + dt))
+    angles = np.arctan2(force.sum(axis=0)[:, 1], force.sum(axis=0)[:, 0])
+    assert np.ptp(angles) > np.pi  # random directions
+
+
+def test_a_slope_is_gravity_tilted_in_each_robots_heading():
+    g = battery.slope_gravity(10.0, np.array([0.0, np.pi / 2]))
+    assert np.allclose(np.linalg.norm(g, axis=-1), 9.81)
+    # 10 degrees from the floor's normal, pulling downhill: against the uphill direction
+    assert np.allclose(np.degrees(np.arccos(-g[:, 2] / 9.81)), 10.0)
+    assert g[0, 0] < 0 and abs(g[0, 1]) < 1e-12 and g[1, 1] < 0 and abs(g[1, 0]) < 1e-12
+    sim = HexapodSim()
+    up = battery.Scenario("u", "", (Segment(0.0),), slope=10.0, uphill=0.0, tier="hard")
+    headings = np.array([0.3, -2.0])
+    v = battery.scenario_variations(sim, up, headings, seed=1)
+    h = np.stack([np.cos(headings), np.sin(headings)], axis=-1)
+    downhill = np.sum(np.asarray(v.gravity)[:, :2] * h, axis=-1)  # along each robot's heading
+    assert np.allclose(downhill, -9.81 * np.sin(np.radians(10)), atol=1e-5)
+    assert np.allclose(v.body_mass, np.broadcast_to(sim.nominal_variation().body_mass, v.body_mass.shape))
+    combined = battery.Scenario("c", "", (Segment(0.0),), randomized=True, tier="hard")
+    r = battery.scenario_variations(sim, combined, headings, seed=1)
+    assert not np.allclose(r.body_mass[0], r.body_mass[1])  # each robot its own physics
+    with pytest.raises(ValueError, match="randomized physics replaces the model"):
+        battery.scenario_variations(sim, dataclasses.replace(combined, friction=0.4), headings, seed=1)
