@@ -10,6 +10,8 @@ tick compute time, and sim-to-sim walking of the runtime against MJX.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import sys
 from pathlib import Path
 
 from hexapod_mjx.commands.args import (
@@ -100,18 +102,20 @@ def run(args: argparse.Namespace) -> int:
     """Runs the benchmark; prints the JSON (and writes --json FILE)."""
     from hexapod_mjx.benchmarks import runtime
 
-    if args.which == "tick":
-        results = runtime.tick_benchmark(
-            args.seconds or 6.0,
-            args.backends,
-            args.cpu,
-            args.hardware,
-            args.priority,
-            args.spin_us,
-            args.policy,
-            args.native_update,
-        )
-    else:
-        results = runtime.sim_to_sim(args.seeds, args.seconds or 12.0)
+    # stdout is the JSON's: what the work prints (torch.onnx's export of the random policy) goes to stderr
+    with contextlib.redirect_stdout(sys.stderr):
+        if args.which == "tick":
+            results = runtime.tick_benchmark(
+                args.seconds or 6.0,
+                args.backends,
+                args.cpu,
+                args.hardware,
+                args.priority,
+                args.spin_us,
+                args.policy,
+                args.native_update,
+            )
+        else:
+            results = runtime.sim_to_sim(args.seeds, args.seconds or 12.0)
     write_json_result(results, args.json)
     return 0

@@ -346,3 +346,18 @@ def test_run_benchmark_tiny_returns_every_number():
     )
     assert np.datetime64(r["date"].replace("+00:00", ""))  # ISO 8601
     json.dumps(r)  # serialisable
+
+
+def test_bench_runtime_stdout_is_its_json_alone(capsys, monkeypatch):
+    """What the benchmark's work prints (torch.onnx's export of the random policy prints its
+    progress) goes to stderr: stdout is the JSON, parseable as a whole."""
+    from hexapod_mjx.benchmarks import runtime
+
+    def noisy(*_args):
+        print("[torch.onnx] Obtain model graph ...")
+        return {"runs": []}
+
+    monkeypatch.setattr(runtime, "tick_benchmark", noisy)
+    assert cli.main(["bench-runtime", "tick", "--seconds", "1"]) == 0
+    out = capsys.readouterr()
+    assert json.loads(out.out) == {"runs": []} and "[torch.onnx]" in out.err
