@@ -12,6 +12,7 @@ persistent compilation cache on). ``hexapod --processes N COMMAND`` runs the com
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -173,6 +174,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
     command: Command = args._command
+    # before anything loads mujoco or jax, here and in the processes launched below (they inherit it)
+    for key, value in getattr(command.module, "environment", dict)().items():
+        os.environ.setdefault(key, value)
     place = scaleout.Place.from_environ()
     if place.world_size == 1:  # not started by torchrun: start the run's processes here
         processes = args.processes or (

@@ -2,7 +2,8 @@
 HTML report opened in headless Chromium, and the battery's scenario physics.
 
 The quick battery runs once per module in a subprocess (``MUJOCO_GL=egl`` must be set before
-mujoco loads, for the GIF; JAX's persistent cache as in conftest): about 1-2 minutes.
+mujoco loads, for the GIF: the command sets it, in every process; JAX's persistent cache as in
+conftest): about 1-2 minutes.
 """
 
 from __future__ import annotations
@@ -41,9 +42,8 @@ def _quick_eval(out: pathlib.Path, processes: int) -> subprocess.CompletedProces
     """`hexapod --processes N eval --quick`: the thesis controller, the shipped residual policy
     (skipped when none is shipped) and the runtime (when it imports). The tuned gait runs the
     thesis controller's code path and compiled programs, so it is left out to save its run time."""
-    env = {
-        **os.environ,
-        "MUJOCO_GL": "egl",
+    env = {  # without MUJOCO_GL: the command sets it for its processes before mujoco loads
+        **{k: v for k, v in os.environ.items() if k != "MUJOCO_GL"},
         "JAX_COMPILATION_CACHE_DIR": CACHE,
         "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "1",
     }
@@ -133,7 +133,9 @@ def test_two_processes_write_the_one_process_metrics_once(quick_report, tmp_path
     out = tmp_path / "report"
     run = _quick_eval(out, 2)
     assert run.returncode == 0, run.stderr[-3000:]
-    assert json.loads(run.stdout)["markdown"] == str(out / "report.md")  # process 0's document
+    paths = json.loads(run.stdout)
+    assert paths["markdown"] == str(out / "report.md")  # process 0's document
+    assert paths["notes"] == [] and (out / "walk.gif").stat().st_size > 1000  # rendered there too
     assert len(re.findall(r"\[eval\] report in", run.stderr)) == 1
     one = json.loads((quick_report[0] / "metrics.json").read_text())
     two = json.loads((out / "metrics.json").read_text())

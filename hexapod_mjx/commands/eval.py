@@ -7,7 +7,7 @@ Runs `battery.scenarios` for each available controller of `CONTROLLERS` (resolve
 `evaluate.resolve_controller`; the others are listed with the reason they were skipped) and
 writes the report (`report.write_report`) to DIR. Progress goes to stderr; stdout gets the
 paths written, as JSON. Heavy imports (jax, mujoco) happen inside `run`, after ``MUJOCO_GL``
-is set for offscreen rendering.
+is set for offscreen rendering (`environment`, set by `cli.main` before any process starts).
 
 ``hexapod --processes N eval`` deals the controllers out to N processes
 (`hexapod_mjx.scaleout`, `evaluate.evaluate` with ``split``); process 0 alone logs, writes the
@@ -68,7 +68,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--quick",
         action="store_true",
-        help="2 robots x 4 s per scenario, flat scenarios only (about 2 minutes; CI runs it)",
+        help="2 robots x 4 s per scenario (the hard tier: 4), flat scenarios only (about 1-2 minutes; "
+        "CI runs it)",
     )
     parser.add_argument(
         "--seed", type=int, default=None, help="first seed of the battery (default: held-out 8000)"
@@ -90,6 +91,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_engine_argument(parser)
 
 
+def environment() -> dict[str, str]:
+    """Environment defaults that must be set before anything loads mujoco (`cli.main` sets them
+    first, and the processes of ``--processes N`` inherit them): ``MUJOCO_GL=egl`` on Linux, for
+    the offscreen rendering of the GIF (`eval.render`)."""
+    return {"MUJOCO_GL": "egl"} if sys.platform.startswith("linux") else {}
+
+
 def run(args: argparse.Namespace) -> int:
     """Runs the battery and writes the report; exit status 0, or 1 when every controller was
     skipped (argparse exits with 2 on a bad --controllers)."""
@@ -101,8 +109,8 @@ def run(args: argparse.Namespace) -> int:
                 config.load_controller(name)
             except (ValueError, OSError) as e:
                 return refuse("eval", e)
-    if sys.platform.startswith("linux"):
-        os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering of the GIF (eval.render)
+    for key, value in environment().items():  # as cli.main did, for callers of run() alone
+        os.environ.setdefault(key, value)
     main = scaleout.is_main()  # one log and one report for a run's processes
     with contextlib.redirect_stdout(sys.stderr):
         from hexapod_mjx.eval import battery, evaluate, report

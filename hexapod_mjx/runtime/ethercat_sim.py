@@ -58,7 +58,6 @@ import numpy as np
 from hexapod_mjx.params import HexapodParams
 from hexapod_mjx.runtime.ethercat_layout import Layout, Slave, load_layout, sii_image
 from hexapod_mjx.runtime.hardware import SensorBuffer
-from hexapod_mjx.runtime.mujoco_backend import MujocoHardware
 
 ETHERTYPE = 0x88A4
 NOP, APRD, APWR, APRW, FPRD, FPWR, FPRW, BRD, BWR, BRW, LRD, LWR, LRW, ARMW, FRMW = range(15)
@@ -382,6 +381,10 @@ class Segment:
         wrong = motion.product_code + 0x100 if fault == "wrong-product" else None
         self.motion = Esc(motion, product_code=wrong)
         self.escs = (self.imu, self.motion)
+        # here, not at the top: `FAULTS` and the frame handling import without mujoco (the parser
+        # of ``hexapod ecat-sim`` reads FAULTS, and mujoco must load after MUJOCO_GL is set)
+        from hexapod_mjx.runtime.mujoco_backend import MujocoHardware
+
         self.sim = MujocoHardware(robot, seed=seed)
         self.sim.open()
         self.sensors = SensorBuffer()

@@ -361,3 +361,18 @@ def test_bench_runtime_stdout_is_its_json_alone(capsys, monkeypatch):
     assert cli.main(["bench-runtime", "tick", "--seconds", "1"]) == 0
     out = capsys.readouterr()
     assert json.loads(out.out) == {"runs": []} and "[torch.onnx]" in out.err
+
+
+def test_the_parser_loads_no_mujoco_jax_or_torch():
+    """``hexapod --help`` stays fast, and ``hexapod eval`` can set MUJOCO_GL before mujoco loads
+    (MuJoCo reads it once, at import): building the parser imports none of them."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; from hexapod_mjx import cli; cli.build_parser(); "
+        "print([m for m in ('mujoco', 'jax', 'torch') if m in sys.modules])"
+    )
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert run.stdout.strip() == "[]"
