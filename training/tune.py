@@ -308,12 +308,18 @@ class Tuner:
 
     # --- evaluation on held-out robots ----------------------------------------------------------
     def heldout(
-        self, candidates: dict[str, jax.Array], robots: int, seconds: float, key: int = 10_000
+        self,
+        candidates: dict[str, jax.Array],
+        robots: int,
+        seconds: float,
+        settle_seconds: float,
+        key: int = 10_000,
     ) -> dict[str, dict[str, float]]:
         """Each named u on `robots` randomized robots never used in tuning (a different key
-        stream: ``PRNGKey(key)``, not ``fold_in(seed, g)``), ``seconds`` long, common random
-        numbers across the candidates. Returns name -> {term: mean, ``<term>_std``, falls}."""
-        rollout = dataclasses.replace(self.config.rollout, seconds=seconds, settle_seconds=2.0)
+        stream: ``PRNGKey(key)``, not ``fold_in(seed, g)``), ``seconds`` long of which the first
+        ``settle_seconds`` are not scored, common random numbers across the candidates. Returns
+        name -> {term: mean, ``<term>_std``, falls}."""
+        rollout = dataclasses.replace(self.config.rollout, seconds=seconds, settle_seconds=settle_seconds)
         objective = Objective(self.sim, self.space, self.config.weights, rollout)
         names = list(candidates)
         u = jnp.stack([jnp.asarray(candidates[n], self.sim.dtype) for n in names])

@@ -20,10 +20,31 @@ from pathlib import Path
 from typing import Any
 
 from hexapod_mjx import scaleout
-from hexapod_mjx.commands.args import add_engine_argument, positive_float_arg, refuse, write_json_result
+from hexapod_mjx.commands.args import (
+    add_engine_argument,
+    positive_float_arg,
+    positive_int_arg,
+    refuse,
+    write_json_result,
+)
 from hexapod_mjx.commands.progress import Progress
 
 DEFAULT_ROOT = Path("checkpoints")
+
+
+HELDOUT_SETTLE_SECONDS = 2.0  # the start of each held-out walk, not scored (`Tuner.heldout`)
+
+
+def heldout_seconds_arg(text: str) -> float:
+    """Parses ``--heldout-seconds``: longer than the held-out walk's unscored start, so it is
+    refused before the tuning run, not after it."""
+    value = positive_float_arg(text)
+    if value <= HELDOUT_SETTLE_SECONDS:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: must be > {HELDOUT_SETTLE_SECONDS:g} s (the first {HELDOUT_SETTLE_SECONDS:g} s of "
+            "each held-out walk are not scored)"
+        )
+    return value
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -42,8 +63,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--run-dir", metavar="DIR", help="checkpoint directory (default checkpoints/tune-...)"
     )
     parser.add_argument("--resume", metavar="DIR", help="continue the run checkpointed in DIR")
-    parser.add_argument("--heldout-robots", type=int, default=32, metavar="N")
-    parser.add_argument("--heldout-seconds", type=positive_float_arg, default=10.0, metavar="S")
+    parser.add_argument("--heldout-robots", type=positive_int_arg, default=32, metavar="N")
+    parser.add_argument("--heldout-seconds", type=heldout_seconds_arg, default=10.0, metavar="S")
     parser.add_argument("--no-tensorboard", action="store_true")
     parser.add_argument("--json", metavar="FILE", help="also write the summary to FILE")
 
@@ -129,7 +150,10 @@ def run(args: argparse.Namespace) -> int:
         if shown:
             print("[tune] held-out evaluation ...", file=sys.stderr, flush=True)
         heldout = tuner.heldout(
-            {"thesis": tuner.x0, "tuned": result["u"]}, args.heldout_robots, args.heldout_seconds
+            {"thesis": tuner.x0, "tuned": result["u"]},
+            args.heldout_robots,
+            args.heldout_seconds,
+            HELDOUT_SETTLE_SECONDS,
         )
         summary = summarize(result, heldout, tuner)
         if shown:

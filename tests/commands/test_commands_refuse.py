@@ -38,6 +38,8 @@ CASES = [
     (["tune", "--budget-minutes", "0"], "must be a finite number > 0"),
     (["tune", "--resume", "{d}/missing"], "not a tuning checkpoint"),
     (["tune", "--method", "grad", "--engine", "mujoco"], "TuneConfig.engine = 'mujoco' has no gradients"),
+    (["tune", "--heldout-seconds", "2"], "must be > 2 s (the first 2 s of each held-out walk"),
+    (["tune", "--heldout-robots", "0"], "--heldout-robots"),
     (["walk", "--engine", "warp"], "argument --engine: invalid choice: 'warp'"),
     (["train", "--resume", "{d}/missing"], "--resume"),
     (["train", "--residual-gain", "2"], "in (0, 1]"),
