@@ -608,8 +608,8 @@ def run_group(
     n, seconds = size.tier(group[0].tier)
     dt = robot.sim.ctrl_dt
     ticks = int(round(seconds / dt))
-    # the start headings of the robots walk_rollouts starts (the same poses): slopes are set from them
-    headings = np.asarray(yaw_from_quat(initial_poses(sim, n * len(group), seed)[:, 3:7]))
+    poses = initial_poses(sim, n * len(group), seed)
+    headings = np.asarray(yaw_from_quat(poses[:, 3:7]))  # the slopes are set from them
     per_scenario = [
         scenario_variations(sim, s, headings[i * n : (i + 1) * n], seed + i) for i, s in enumerate(group)
     ]
@@ -628,6 +628,7 @@ def run_group(
         variation=variation,
         force=force if force.any() else None,
         policy=policy,
+        poses=poses,
     )
     log(
         f"{name}: {', '.join(s.name for s in group) if len(group) < 3 else f'{len(group)} scenarios'} "

@@ -48,7 +48,8 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
 def summarize_survival(survival: np.ndarray) -> dict[str, float | int]:
     """`summarize` of a 0/1 survival per robot, with its 95 % Wilson interval (ci_low, ci_high)."""
     out = summarize(survival)
-    low, high = wilson_interval(int(round(out["mean"] * out["n"])) if out["n"] else 0, out["n"])
+    v = np.asarray(survival, dtype=float).reshape(-1)
+    low, high = wilson_interval(int(np.sum(v[np.isfinite(v)] > 0.5)), out["n"])
     return {**out, "ci_low": low, "ci_high": high}
 
 

@@ -61,8 +61,6 @@ def fmt_survival(stat: dict[str, float | int] | None) -> str:
     """ "mean [low, high]" with the 95 % Wilson interval; "n/a" without robots."""
     if stat is None or stat["n"] == 0:
         return "n/a"
-    if "ci_low" not in stat:
-        return f"{stat['mean']:.2f} (n={stat['n']})"
     return f"{stat['mean']:.2f} [{stat['ci_low']:.2f}, {stat['ci_high']:.2f}]"
 
 

@@ -170,6 +170,7 @@ def walk_rollouts(
     policy: ResidualPolicy | None = None,
     progress: Callable[[float], None] | None = None,
     split: bool = False,
+    poses: Any = None,
 ) -> tuple[list[dict], WalkSeries]:
     """Runs `batch` robots per command schedule, all schedules in one batch of
     ``batch * len(schedules)``; returns the metrics of each schedule and the whole series
@@ -186,6 +187,9 @@ def walk_rollouts(
         (`split_robots`) and every process gets the whole series; every process must call it.
         The robots are the one-process batch's: the whole batch's start states are computed
         on every process and each takes its rows.
+      poses: the start poses (batch * len(schedules), nq), or None for
+        ``initial_poses(sim, batch * len(schedules), seed)`` (a caller that needs them, as the
+        battery does for its slopes, computes them once and passes them).
     """
     if not schedules:
         raise ValueError("schedules: allowed: a non-empty list of segment lists")
@@ -202,7 +206,8 @@ def walk_rollouts(
             f"force shape {np.shape(force)}; expected (ticks, robots, 3) = ({ticks}, {total}, 3)"
         )
     rng = jax.random.PRNGKey(seed)
-    state = sim.reset(rng, total, variation=variation, qpos=initial_poses(sim, total, seed))
+    poses = initial_poses(sim, total, seed) if poses is None else poses
+    state = sim.reset(rng, total, variation=variation, qpos=poses)
     # in the simulator's dtype, whatever x64 promotes: the closed loop returns it so (chunks feed it back)
     cstate = cast_floats(jax.vmap(lambda _: walking.init_walking(ctrl, jnp))(jnp.arange(total)), sim.dtype)
     force = None if force is None else jnp.asarray(force, sim.dtype)
