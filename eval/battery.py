@@ -68,8 +68,8 @@ TERRAINS = {
 # The hard tier: conditions graded up to where the controllers fail, each scenario one push or one
 # floor per robot, survival over enough robots for its 95 % interval to separate 0.5 from 0.6.
 HARD_PUSH_IMPULSES = (3.0, 6.0, 9.0, 12.0, 15.0, 18.0)  # N s, one push per robot
-HARD_ROUGHNESS = (0.03, 0.05, 0.08)  # m, height field peak to peak
-HARD_STEPS = (0.03, 0.04, 0.06)  # m, the highest block
+HARD_ROUGHNESS = (0.03, 0.08, 0.12, 0.16)  # m, height field peak to peak: up to where robots stall
+HARD_STEPS = (0.04, 0.06, 0.08, 0.10)  # m, the highest block
 HARD_SLOPE = 10.0  # degrees, up, down and across
 HARD_FRICTION = 0.3
 HARD_PAYLOAD_MASS = 2.0  # kg at PAYLOAD_OFFSET
@@ -433,8 +433,16 @@ def push_forces(
 
 
 # --- metrics -------------------------------------------------------------------------------------
+MOBILITY_PROGRESS = 0.5  # legged_gym demotes a robot that covers less (Rudin et al. 2022)
+MIN_COMMANDED_SPEED = 0.01  # m/s: below it (turning in place) progress is undefined
+RATES = ("survival", "mobility")  # 0/1 per robot over every robot, summarized with Wilson intervals
+
 METRIC_UNITS = {
     "survival": "fraction of robots that did not fall",
+    "mobility": f"fraction of robots that did not fall and covered at least {MOBILITY_PROGRESS:g} of the "
+    "commanded distance (progress_ratio; legged_gym's terrain-curriculum rule)",
+    "progress_ratio": "straight-line distance after the first cycle over the commanded one "
+    f"(n/a for commands under {MIN_COMMANDED_SPEED:g} m/s)",
     "speed_mps": "m/s, straight-line distance after the first cycle over time",
     "speed_body_lengths_per_s": "body lengths (0.30 m) per second",
     "froude": "v^2 / (g h), h the 0.295 m hip height",
@@ -467,8 +475,14 @@ def pose_metrics(
     ctrl: walking.WalkingController, base: np.ndarray, command: np.ndarray, skip: int
 ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """The metrics that need only the torso pose (ticks, robots, 7): (fallen per robot, {survival,
-    speed and its body-length and Froude forms, velocity and yaw-rate tracking, tilt, height
-    variance}) after `skip` ticks; command (ticks, 3) is the commanded (vx, vy, yaw_rate)."""
+    mobility and progress, speed and its body-length and Froude forms, velocity and yaw-rate
+    tracking, tilt, height variance}) after `skip` ticks; command (ticks, 3) is the commanded
+    (vx, vy, yaw_rate) in the robot's frame.
+
+    Progress is the straight-line distance over the commanded straight-line distance (the norm
+    of the mean commanded planar velocity times the time; NaN under `MIN_COMMANDED_SPEED`), the
+    measure of legged_gym's terrain curriculum; a robot is mobile when it did not fall and its
+    progress is at least `MOBILITY_PROGRESS` (or undefined)."""
     robot = ctrl.robot
     dt = robot.sim.ctrl_dt
     cycle = int(round(ctrl.gait.cycle_time / dt))
@@ -484,8 +498,12 @@ def pose_metrics(
     yaw_rate = M.moving_average(np.diff(yaw, axis=0) / dt, window)
     yaw_cmd = M.moving_average(command[s][1:, None, 2], window)
     tilt = M.tilt_statistics(roll_pitch[s])
+    planned = float(np.linalg.norm(np.asarray(command[s][1:, :2], float).mean(axis=0)))
+    progress = speed / planned if planned >= MIN_COMMANDED_SPEED else np.full_like(speed, np.nan)
     return down, {
         "survival": (~down).astype(float),
+        "mobility": (~down & ~(progress < MOBILITY_PROGRESS)).astype(float),
+        "progress_ratio": progress,
         "speed_mps": speed,
         "speed_body_lengths_per_s": M.body_lengths_per_second(speed, 2 * robot.body.radius),
         "froude": M.froude_number(speed, robot.pose.standing_height),
@@ -500,10 +518,9 @@ def pose_metrics(
 
 
 def only_standing(values: dict[str, np.ndarray], ok: np.ndarray) -> dict[str, np.ndarray]:
-    """Survival as it is, every other metric NaN for the robots that fell (not ``ok``): the
-    summaries are over the robots that walked on."""
-    survival = values["survival"] * ok
-    return {k: (survival if k == "survival" else np.where(ok, v, np.nan)) for k, v in values.items()}
+    """The rates (`RATES`) 0 for the robots that fell (not ``ok``), every other metric NaN for
+    them: the summaries are over the robots that walked on."""
+    return {k: (v * ok if k in RATES else np.where(ok, v, np.nan)) for k, v in values.items()}
 
 
 def scenario_metrics(
@@ -567,9 +584,9 @@ def scenario_metrics(
 
 
 def summarize_metrics(values: dict[str, np.ndarray]) -> dict[str, dict[str, float | int]]:
-    """{metric: {mean, std, n}} of per-robot metrics (`metrics.summarize`), survival with its 95 %
-    Wilson interval (`metrics.summarize_survival`)."""
-    return {k: (M.summarize_survival(v) if k == "survival" else M.summarize(v)) for k, v in values.items()}
+    """{metric: {mean, std, n}} of per-robot metrics (`metrics.summarize`), the rates (survival,
+    mobility) with their 95 % Wilson intervals (`metrics.summarize_survival`)."""
+    return {k: (M.summarize_survival(v) if k in RATES else M.summarize(v)) for k, v in values.items()}
 
 
 # --- running -------------------------------------------------------------------------------------

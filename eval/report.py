@@ -406,6 +406,30 @@ def report_tables(evaluation: Evaluation) -> list[tuple[str, str, list[str], lis
                 [[sc, *(fmt_survival(s[c].get(sc, {}).get("survival")) for c in s)] for sc in hard],
             )
         )
+        tables.append(
+            (
+                "Hard tier: mobility",
+                "Fraction of robots that did not fall and covered at least "
+                f"{battery.MOBILITY_PROGRESS:g} of the commanded distance (legged_gym's terrain-curriculum "
+                "rule), with its 95 % Wilson interval; beside it the mean progress of the survivors. A robot "
+                "that stalls on rough ground survives but is not mobile.",
+                ["scenario", *(f"{c}: {m}" for c in s for m in ("mobility", "progress"))],
+                [
+                    [
+                        sc,
+                        *(
+                            text
+                            for c in s
+                            for text in (
+                                fmt_survival(s[c].get(sc, {}).get("mobility")),
+                                fmt(s[c].get(sc, {}).get("progress_ratio")),
+                            )
+                        ),
+                    ]
+                    for sc in hard
+                ],
+            )
+        )
         survivors = ("speed_mps", "velocity_tracking_rms_mps", "cot_electrical")
         tables.append(
             (
@@ -423,7 +447,7 @@ def report_tables(evaluation: Evaluation) -> list[tuple[str, str, list[str], lis
                 "mean ± std over the robots that did not fall (survival: over all).",
                 ["scenario", *KEY_METRICS],
                 [
-                    [sc, *((fmt_survival if k == "survival" else fmt)(m.get(k)) for k in KEY_METRICS)]
+                    [sc, *((fmt_survival if k in battery.RATES else fmt)(m.get(k)) for k in KEY_METRICS)]
                     for sc, m in per.items()
                 ],
             )
@@ -446,7 +470,9 @@ def report_tables(evaluation: Evaluation) -> list[tuple[str, str, list[str], lis
                         [
                             sc,
                             *(
-                                (fmt_survival if metric == "survival" else fmt)(s[c].get(sc, {}).get(metric))
+                                (fmt_survival if metric in battery.RATES else fmt)(
+                                    s[c].get(sc, {}).get(metric)
+                                )
                                 for c in s
                             ),
                         ]

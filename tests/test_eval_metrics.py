@@ -172,3 +172,41 @@ def test_projection_along_tilted_gravity_onto_the_floor():
     # a point h above the floor lands h tan(a) downhill (-x); on the floor it stays
     assert np.allclose(projected, [[0.1 - 0.3 * np.tan(a), 0.2], [0.0, 0.0]])
     assert np.array_equal(M.project_along(points, np.array([0.0, 0.0, -9.81])), points[:, :2])
+
+
+def test_progress_and_mobility_of_robots_at_known_speeds():
+    """Four robots under a 0.12 m/s command along +x, pose sampled for 5 s: at 0.12 m/s
+    (progress 1), sideways at 0.07 m/s (progress 0.58, mobile: straight-line distance counts,
+    not heading), 0.05 m/s (0.42: survives but stalls, not mobile), and one that falls (neither).
+    Turning in place has no progress to measure and leaves mobility to survival."""
+    from hexapod_mjx.controllers import walking
+    from hexapod_mjx.eval import battery
+
+    ctrl = walking.WalkingController()
+    dt = ctrl.robot.sim.ctrl_dt
+    ticks = int(round(5.0 / dt))
+    t = np.arange(ticks) * dt
+    standing = ctrl.robot.pose.standing_height
+    base = np.zeros((ticks, 4, 7))
+    base[..., 2], base[..., 3] = standing, 1.0
+    base[:, 0, 0] = 0.12 * t
+    base[:, 1, 1] = 0.07 * t
+    base[:, 2, 0] = 0.05 * t
+    base[:, 3, 0] = 0.12 * t
+    base[ticks // 2 :, 3, 2] = 0.3 * standing  # on its belly half way
+    command = np.tile([0.12, 0.0, 0.0], (ticks, 1))
+    skip = int(round(ctrl.gait.cycle_time / dt))
+    down, values = battery.pose_metrics(ctrl, base, command, skip)
+    assert down.tolist() == [False, False, False, True]
+    np.testing.assert_allclose(values["progress_ratio"][:3], [1.0, 0.07 / 0.12, 0.05 / 0.12], rtol=1e-9)
+    assert values["mobility"].tolist() == [1.0, 1.0, 0.0, 0.0]
+    standing_only = battery.only_standing(values, ~down)
+    assert standing_only["mobility"].tolist() == [1.0, 1.0, 0.0, 0.0]
+    assert np.isnan(standing_only["progress_ratio"][3])
+    summary = battery.summarize_metrics(standing_only)
+    mobility = summary["mobility"]
+    assert mobility["mean"] == 0.5 and mobility["ci_low"] < 0.5 < mobility["ci_high"]
+    turning = np.tile([0.0, 0.0, 0.3], (ticks, 1))
+    _, values = battery.pose_metrics(ctrl, base, turning, skip)
+    assert np.isnan(values["progress_ratio"]).all()
+    assert values["mobility"].tolist() == [1.0, 1.0, 1.0, 0.0]

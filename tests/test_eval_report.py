@@ -89,10 +89,11 @@ def test_quick_report_writes_metrics_for_every_scenario(quick_report):
         robots = battery.QUICK.tier(tiers[scenario])[0] if scenario in tiers else 1
         assert values["survival"]["n"] == robots
         for metric, stat in values.items():
-            interval = {"ci_low", "ci_high"} if metric == "survival" else set()
+            interval = {"ci_low", "ci_high"} if metric in battery.RATES else set()
             assert set(stat) == {"mean", "std", "n"} | interval
         low, high = values["survival"]["ci_low"], values["survival"]["ci_high"]
         assert 0.0 <= low <= values["survival"]["mean"] <= high <= 1.0
+        assert values["mobility"]["mean"] <= values["survival"]["mean"]  # a mobile robot stood
     # the hard tier is hard: the largest push topples robots the smallest leaves standing
     hard = [n for n, t in tiers.items() if t == "hard"]
     assert {"hard_push_3Ns", "hard_push_18Ns", "hard_slope_up_10deg", "hard_friction_0.3"} <= set(hard)
@@ -156,6 +157,7 @@ def test_markdown_summary_has_the_thesis_table_and_its_figures(quick_report):
         "legged_gym (push_robots)",
         "Hard tier: survival",
         "Hard tier: the survivors",
+        "Hard tier: mobility",
     ):
         assert row in md
     assert "0.033" in md and "0.010" in md and "RHex 0.55" in md

@@ -28,10 +28,12 @@ TINY = RolloutConfig(seconds=0.3, settle_seconds=0.1, window_seconds=0.1)
 TINY_RUN = tune.TuneConfig(method="cmaes", generations=3, population=4, seeds=2, rollout=TINY)
 
 
-def test_objective_speed_and_tilt_equal_an_independent_measurement():
-    """The rollout's integrated body-frame velocity and attitude terms equal what the torso
-    positions of `eval.walk.closed_loop_scan` (a separately written loop) give for the same
-    robots: forward distance from position differences rotated into the yawing frame."""
+def test_objective_speed_tilt_and_saturation_equal_an_independent_measurement():
+    """The rollout's integrated body-frame velocity, attitude and current-limit terms equal what
+    `eval.walk.closed_loop_scan` (a separately written loop) records for the same robots: forward
+    distance from torso position differences rotated into the yawing frame, and the fraction of
+    ticks with any current limit binding. The candidate walks fast on stiff joints (0.45 m/s,
+    joint gains x2), so the current limit binds on a good share of the ticks."""
     sim_space = TuningSpace()
     cfg = RolloutConfig(seconds=1.2, settle_seconds=0.4, window_seconds=0.4, randomize=False)
     from hexapod_mjx.sim import HexapodSim
@@ -39,12 +41,15 @@ def test_objective_speed_and_tilt_equal_an_independent_measurement():
     sim = HexapodSim(dtype=jnp.float64)  # float64: both loops follow the same trajectory
     objective = Objective(sim, sim_space, config=cfg)
     starts = initial_states(sim, jax.random.PRNGKey(5), 3, randomize=False)
-    u0 = sim_space.to_unconstrained(sim_space.initial_values())
+    values = sim_space.initial_values().replace(
+        stroke=0.135, cycle_time=0.6, joint_gain_scale=np.full(3, 2.0)
+    )
+    u0 = sim_space.to_unconstrained(values)
     terms = jax.jit(objective.robot_terms)(jnp.broadcast_to(u0, (3, u0.shape[0])), starts)
 
-    ctrl = walking.WalkingController()
+    ctrl = sim_space.controller(values)
     ticks = int(round(cfg.seconds / sim.params.sim.ctrl_dt))
-    command = gait.gait_command(ctrl.gait, 0.12, 0.0, 0.0, xp=jnp)
+    command = gait.gait_command(ctrl.gait, float(sim_space.speed(values)), 0.0, 0.0, xp=jnp)
     commands = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (ticks, 3, *x.shape)), command)
     cstate = jax.vmap(lambda _: walking.init_walking(ctrl, jnp))(jnp.arange(3))
     series = closed_loop_scan(sim, ctrl, starts, cstate, commands)
@@ -65,9 +70,46 @@ def test_objective_speed_and_tilt_equal_an_independent_measurement():
     )
     np.testing.assert_allclose(np.asarray(terms["roll_rms"]), np.sqrt(np.mean(roll**2, axis=0)), rtol=1e-3)
     assert np.all(np.asarray(terms["fallen"]) == 0)
+    saturated = np.asarray(series.saturated[settle:]).any(axis=-1).mean(axis=0)
+    assert np.all(saturated > 0.02)  # the limit binds, so the comparison can fail
+    np.testing.assert_allclose(np.asarray(terms["saturated_fraction"]), saturated, atol=0.02)
     # CoT = E / (m g d): positive and of the order of legged robots' (1-10)
     cot = np.asarray(terms["cost_of_transport"])
     assert np.all((cot > 0.5) & (cot < 20))
+
+
+def test_speed_shortfall_and_saturation_terms_are_hinges_off_by_default():
+    """The loss with the speed-target and current-limit terms equals the module docstring's
+    formula computed here; with the default weights it is the loss without them."""
+    from hexapod_mjx.training.objective import ObjectiveWeights, loss
+
+    terms = {
+        "speed": jnp.array([0.20, 0.40]),
+        "cost_of_transport": jnp.array([1.0, 1.2]),
+        "roll_rms": jnp.array([0.01, 0.02]),
+        "pitch_rms": jnp.array([0.01, 0.01]),
+        "tilt_max": jnp.array([0.02, 0.05]),
+        "saturated_fraction": jnp.array([0.005, 0.10]),
+        "fallen": jnp.array([0.0, 1.0]),
+        "tracking": jnp.array([0.01, 0.03]),
+    }
+    base = ObjectiveWeights()
+    plain = np.asarray(loss(terms, base))
+    by_hand = (
+        -10 * np.array([0.2, 0.4])
+        + 0.2 * np.array([1.0, 1.2])
+        + 20 * np.array([0.02, 0.03])
+        + 1000 * np.array([0.0, 0.02])
+        + 5 * np.array([0.0, 1.0])
+        + 5 * np.array([0.01, 0.03])
+    )
+    np.testing.assert_allclose(plain, by_hand, rtol=1e-6)
+    import dataclasses
+
+    weights = dataclasses.replace(base, speed_shortfall=100.0, speed_target=0.33, saturation=50.0)
+    shifted = np.asarray(loss(terms, weights))
+    # robot 0: 0.13 m/s short, under the 1 % limit; robot 1: above the target, 9 % over the limit
+    np.testing.assert_allclose(shifted - plain, [100 * 0.13, 50 * 0.09], rtol=1e-5)
 
 
 def test_killed_run_resumes_to_the_same_result(tmp_path):

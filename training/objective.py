@@ -13,12 +13,17 @@ After ``settle_seconds`` the rollout accumulates, per robot:
   distance over the scored time, as the evaluation measures it; taken as at least
   ``min_speed``, so a robot that stands scores badly, not infinitely)
 * ``roll_rms``, ``pitch_rms``, ``tilt_max``: body attitude (true, from the simulator)
+* ``saturated_fraction``: the fraction of scored ticks on which a current limit bound any of the
+  18 motor commands (the amplifier's limit, thesis 7.1.3; as `hexapod walk` reports it)
 * ``fallen``: the termination criterion of the environments (`envs.task.fallen`), or diverged
   physics. A fallen robot stops accumulating distance: falls cost speed too.
 
-``loss = - w_speed speed + w_cot CoT + w_tilt (roll_rms + pitch_rms) + w_excess max(0, tilt_max -
-tilt_limit) + w_fall fallen + w_tracking tracking`` (minimized), mean over a candidate's robots.
-Everything is differentiable except the fall indicator. `rollout_totals` runs the closed loop
+``loss = - w_speed speed + w_shortfall max(0, speed_target - speed) + w_cot CoT + w_tilt (roll_rms +
+pitch_rms) + w_excess max(0, tilt_max - tilt_limit) + w_saturation max(0, saturated_fraction -
+saturation_limit) + w_fall fallen + w_tracking tracking`` (minimized), mean over a candidate's
+robots. The shortfall and saturation terms are off (weight 0) in the default weights; they turn
+the objective into "cheapest walk at or above a speed, inside the current limit". Everything is
+differentiable except the fall indicator and the saturation fraction. `rollout_totals` runs the closed loop
 (`envs.closed_loop.closed_loop_rollout`) over windows of
 ``window_seconds``; with ``truncate`` the simulator and controller state is passed through
 ``stop_gradient`` between windows (truncated backpropagation through time), so a gradient only
@@ -43,7 +48,16 @@ from hexapod_mjx.params import Validated, param
 from hexapod_mjx.sim import HexapodSim, SimState, cast_floats, roll_pitch_from_quat, yaw_from_quat
 from hexapod_mjx.training.tunable import TuningSpace
 
-COMPONENTS = ("speed", "tracking", "cost_of_transport", "roll_rms", "pitch_rms", "tilt_max", "fallen")
+COMPONENTS = (
+    "speed",
+    "tracking",
+    "cost_of_transport",
+    "roll_rms",
+    "pitch_rms",
+    "tilt_max",
+    "saturated_fraction",
+    "fallen",
+)
 
 
 @dataclass(frozen=True)
@@ -73,6 +87,27 @@ class ObjectiveWeights(Validated):
     )
     fall: float = param(5.0, unit="-", lo=0.0, source="chosen", why="per fallen robot")
     tracking: float = param(5.0, unit="s/m", lo=0.0, source="chosen", why="per m/s of velocity error")
+    speed_shortfall: float = param(
+        0.0, unit="s/m", lo=0.0, source="chosen", why="per m/s of speed below speed_target (0: off)"
+    )
+    speed_target: float = param(
+        0.0, unit="m/s", lo=0.0, hi=2.0, source="chosen", why="the speed below which speed_shortfall counts"
+    )
+    saturation: float = param(
+        0.0,
+        unit="-",
+        lo=0.0,
+        source="chosen",
+        why="per unit of the fraction of ticks with a current limit binding above saturation_limit (0: off)",
+    )
+    saturation_limit: float = param(
+        0.01,
+        unit="-",
+        lo=0.0,
+        hi=1.0,
+        source="chosen",
+        why="margin under the 2 % of ticks issue 26 allows, so held-out robots stay inside it",
+    )
 
 
 @dataclass(frozen=True)
@@ -116,6 +151,7 @@ class Totals:
     energy: jax.Array  # J
     tilt_sq: jax.Array  # (2,) sum of roll^2, pitch^2 over scored ticks
     tilt_max: jax.Array  # rad
+    saturated: jax.Array  # scored ticks with a current limit binding
     fallen: jax.Array  # bool
     ticks: jax.Array  # scored ticks
 
@@ -181,6 +217,7 @@ def rollout_totals(
             energy=acc.energy + w * power * dt,
             tilt_sq=acc.tilt_sq + w * rp**2,
             tilt_max=jnp.maximum(acc.tilt_max, w * jnp.max(jnp.abs(rp))),
+            saturated=acc.saturated + w * jnp.any(state.readings.current_saturated).astype(dtype),
             fallen=acc.fallen | ((t >= settle) & fell),
             ticks=acc.ticks + (t >= settle).astype(dtype),
         )
@@ -195,7 +232,9 @@ def rollout_totals(
         )
         return (state, cstate, acc), None
 
-    acc0 = Totals(zero, zero, jnp.zeros(2, dtype), zero, jnp.zeros(2, dtype), zero, jnp.zeros((), bool), zero)
+    acc0 = Totals(
+        zero, zero, jnp.zeros(2, dtype), zero, jnp.zeros(2, dtype), zero, zero, jnp.zeros((), bool), zero
+    )
     (_, _, acc), _ = jax.lax.scan(run_window, (state, cstate, acc0), jnp.arange(windows) * window)
     return acc, v_cmd
 
@@ -220,6 +259,7 @@ def components(totals: Totals, v_cmd: jax.Array, mass: float, config: RolloutCon
         "roll_rms": rms[..., 0],
         "pitch_rms": rms[..., 1],
         "tilt_max": totals.tilt_max,
+        "saturated_fraction": totals.saturated / jnp.maximum(totals.ticks, 1.0),
         "fallen": totals.fallen.astype(speed.dtype),
         "speed_command": v_cmd,
     }
@@ -230,9 +270,11 @@ def loss(terms: dict, weights: ObjectiveWeights) -> jax.Array:
     w = weights
     value = (
         -w.speed * terms["speed"]
+        + w.speed_shortfall * jnp.maximum(w.speed_target - terms["speed"], 0.0)
         + w.cost_of_transport * terms["cost_of_transport"]
         + w.tilt_rms * (terms["roll_rms"] + terms["pitch_rms"])
         + w.tilt_excess * jnp.maximum(terms["tilt_max"] - w.tilt_limit, 0.0)
+        + w.saturation * jnp.maximum(terms["saturated_fraction"] - w.saturation_limit, 0.0)
         + w.fall * terms["fallen"]
         + w.tracking * terms["tracking"]
     )

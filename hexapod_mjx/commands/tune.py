@@ -22,6 +22,7 @@ from typing import Any
 from hexapod_mjx import scaleout
 from hexapod_mjx.commands.args import (
     add_engine_argument,
+    finite_float_arg,
     positive_float_arg,
     positive_int_arg,
     refuse,
@@ -47,6 +48,15 @@ def heldout_seconds_arg(text: str) -> float:
     return value
 
 
+def weight_arg(text: str) -> tuple[str, float]:
+    """Parses ``--weight NAME=VALUE`` (the field is checked against `ObjectiveWeights` with the
+    other options, so an unknown name or a value out of range names the field)."""
+    name, sep, value = text.partition("=")
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected NAME=VALUE, e.g. speed_target=0.33")
+    return name.strip(), finite_float_arg(value)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``hexapod tune``."""
     parser.add_argument("--method", choices=("cmaes", "es", "grad"), default="cmaes")
@@ -57,6 +67,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", type=int, default=None, metavar="N", help="robots per candidate")
     parser.add_argument("--grad-seeds", type=int, default=None, metavar="N", help="robots per step (grad)")
     parser.add_argument("--rollout-seconds", type=positive_float_arg, default=None, metavar="S")
+    parser.add_argument(
+        "--weight",
+        type=weight_arg,
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="an objective weight (training.objective.ObjectiveWeights: speed, cost_of_transport, "
+        "tilt_rms, tilt_excess, tilt_limit, fall, tracking, speed_shortfall, speed_target, "
+        "saturation, saturation_limit); repeat for several",
+    )
     parser.add_argument("--dtype", choices=("float32", "float64"), default="float32")
     add_engine_argument(parser)  # grad steps MJX: auto resolves to it, mujoco is refused
     parser.add_argument(
@@ -73,6 +93,8 @@ def config_from_args(args: argparse.Namespace):
     """The `TuneConfig` of the command line (range errors name the option's field)."""
     import dataclasses
 
+    from hexapod_mjx.params import from_dict, to_dict
+    from hexapod_mjx.training.objective import ObjectiveWeights
     from hexapod_mjx.training.tune import TuneConfig
 
     fields: dict[str, Any] = dict(
@@ -86,6 +108,10 @@ def config_from_args(args: argparse.Namespace):
     for name in ("population", "seeds", "grad_seeds"):
         if getattr(args, name) is not None:
             fields[name] = getattr(args, name)
+    if args.weight:
+        weights = to_dict(ObjectiveWeights())
+        weights.update(dict(args.weight))
+        fields["weights"] = from_dict(ObjectiveWeights, weights, "--weight")
     config = TuneConfig(**fields)
     if args.rollout_seconds is not None:
         rollout = dataclasses.replace(config.rollout, seconds=args.rollout_seconds)
@@ -106,7 +132,7 @@ class _TuneProgress(Progress):
         info = (
             f"gen {record['generation']}  loss {record['loss']:.3f} (best {self.best:.3f})  "
             f"speed {record['speed']:.3f} m/s  CoT {record['cost_of_transport']:.2f}  "
-            f"falls {record['fallen']:.2f}"
+            f"limit {record['saturated_fraction']:.1%}  falls {record['fallen']:.2f}"
         )
         self.update(record["elapsed_seconds"], info)
 
