@@ -58,6 +58,7 @@ PUSH_IMPULSE = 6.0
 PUSH_SECONDS = 0.1
 PUSH_PERIOD = 3.0  # s between pushes; each falls at a random gait phase
 PUSH_START = 2.0  # s, the first push (then one gait cycle of random delay)
+TWIN = "sim_to_sim_mjx"  # the MJX walk that `sim_to_sim_c` repeats in C MuJoCo from the same poses
 PAYLOAD_MASS = 1.0  # kg, the battery (ch. 3)
 PAYLOAD_OFFSET = (0.06, 0.04, 0.0)  # m from the torso's centre of mass, torso frame: off-centre
 TERRAINS = {
@@ -210,9 +211,7 @@ def scenarios(size: BatterySize) -> list[Scenario]:
         Scenario("friction_1.0", "flat, nominal command, friction 1.0", nominal, friction=1.0),
         Scenario("delay_0ms", "flat, nominal command, no actuation delay (model 9 ms)", nominal, delay=0.0),
         Scenario("delay_15ms", "flat, nominal command, 15 ms actuation delay", nominal, delay=0.015),
-        Scenario(
-            "sim_to_sim_mjx", "flat, nominal command, noise-free sensors: the MJX twin", nominal, noise=False
-        ),
+        Scenario(TWIN, "flat, nominal command, noise-free sensors: the MJX twin", nominal, noise=False),
     ]
     if size.terrain:
         out += [
@@ -600,7 +599,7 @@ class ScenarioResult(NamedTuple):
     force: np.ndarray | None = None
 
 
-KEEP_SERIES = ("nominal", "push", "heading_change", "sim_to_sim_mjx")
+KEEP_SERIES = ("nominal", "push", "heading_change", TWIN)
 
 
 def run_group(
@@ -668,7 +667,7 @@ def run_group(
 
 def twin_poses(sim: HexapodSim, group: list[Scenario], size: BatterySize, seed: int) -> np.ndarray:
     """The start poses of the sim-to-sim twin's robots in the flat batch (robots, nq)."""
-    index = [s.name for s in group].index("sim_to_sim_mjx")
+    index = [s.name for s in group].index(TWIN)
     poses = np.asarray(initial_poses(sim, size.robots * len(group), seed))
     return poses[index * size.robots : (index + 1) * size.robots]
 
@@ -691,6 +690,16 @@ def run_battery(
     for s in scenarios(size):
         groups.setdefault(s.group, []).append(s)
     results: dict[str, ScenarioResult] = {}
+    # the sim-to-sim twin is MJX's walk whatever engine runs the battery: on another engine it
+    # runs alone, on MJX, and its start poses are those of that one-scenario group
+    twin_group = [s for s in groups["flat"] if s.name == TWIN]
+    if engine != "mjx":
+        groups["flat"] = [s for s in groups["flat"] if s.name != TWIN]
+        start = time.perf_counter()
+        results.update(run_group(ctrl, twin_group, size, seed, log, policy, engine="mjx"))
+        timings["twin_mjx_s"] = time.perf_counter() - start
+    else:
+        twin_group = groups["flat"]
     for name, group in groups.items():
         start = time.perf_counter()
         # the hard tier in batches of at most HARD_BATCH robots (their series are held at once),
@@ -701,9 +710,8 @@ def run_battery(
             results.update(run_group(ctrl, batch, size, seed, log, policy, engine))
         timings[f"group_{name}_s"] = time.perf_counter() - start
     start = time.perf_counter()
-    flat = groups["flat"]
-    twin = next(s for s in flat if s.name == "sim_to_sim_mjx").segments
-    poses = twin_poses(HexapodSim(ctrl.robot), flat, size, seed)[: size.sim_to_sim_robots]
+    twin = next(s for s in twin_group if s.name == TWIN).segments
+    poses = twin_poses(HexapodSim(ctrl.robot), twin_group, size, seed)[: size.sim_to_sim_robots]
     series = sim2sim.c_mujoco_walk(ctrl, list(twin), size.seconds, poses, policy)
     ticks = series.base.shape[0]
     command = np.asarray(command_schedule(ctrl, list(twin), ticks).velocity)
