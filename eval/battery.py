@@ -440,8 +440,8 @@ METRIC_UNITS = {
     "survival": "fraction of robots that did not fall",
     "mobility": f"fraction of robots that did not fall and covered at least {MOBILITY_PROGRESS:g} of the "
     "commanded distance (progress_ratio; legged_gym's terrain-curriculum rule)",
-    "progress_ratio": "straight-line distance after the first cycle over the commanded one "
-    f"(n/a for commands under {MIN_COMMANDED_SPEED:g} m/s)",
+    "progress_ratio": "distance made good along the commanded path after the first cycle over its "
+    f"length (negative: backwards; n/a for commands under {MIN_COMMANDED_SPEED:g} m/s)",
     "speed_mps": "m/s, straight-line distance after the first cycle over time",
     "speed_body_lengths_per_s": "body lengths (0.30 m) per second",
     "froude": "v^2 / (g h), h the 0.295 m hip height",
@@ -478,10 +478,10 @@ def pose_metrics(
     tracking, tilt, height variance}) after `skip` ticks; command (ticks, 3) is the commanded
     (vx, vy, yaw_rate) in the robot's frame.
 
-    Progress is the straight-line distance over the commanded straight-line distance (the norm
-    of the mean commanded planar velocity times the time; NaN under `MIN_COMMANDED_SPEED`), the
-    measure of legged_gym's terrain curriculum; a robot is mobile when it did not fall and its
-    progress is at least `MOBILITY_PROGRESS` (or undefined)."""
+    Progress is the distance made good along the commanded path over its length
+    (`metrics.progress_ratio`; NaN under `MIN_COMMANDED_SPEED`); a robot is mobile when it did not
+    fall and its progress is at least `MOBILITY_PROGRESS` (or undefined), the threshold of
+    legged_gym's terrain curriculum."""
     robot = ctrl.robot
     dt = robot.sim.ctrl_dt
     cycle = int(round(ctrl.gait.cycle_time / dt))
@@ -497,8 +497,7 @@ def pose_metrics(
     yaw_rate = M.moving_average(np.diff(yaw, axis=0) / dt, window)
     yaw_cmd = M.moving_average(command[s][1:, None, 2], window)
     tilt = M.tilt_statistics(roll_pitch[s])
-    planned = float(np.linalg.norm(np.asarray(command[s][1:, :2], float).mean(axis=0)))
-    progress = speed / planned if planned >= MIN_COMMANDED_SPEED else np.full_like(speed, np.nan)
+    progress = M.progress_ratio(xy, yaw, np.asarray(command[s][1:, None, :2], float), dt, MIN_COMMANDED_SPEED)
     return down, {
         "survival": (~down).astype(float),
         "mobility": (~down & ~(progress < MOBILITY_PROGRESS)).astype(float),

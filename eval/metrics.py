@@ -89,6 +89,27 @@ def body_velocity(position_xy: np.ndarray, yaw: np.ndarray, dt: float) -> np.nda
     return rotate_to_body(v_world, yaw[1:], xp=np)
 
 
+def progress_ratio(
+    position_xy: np.ndarray, yaw: np.ndarray, command_xy: np.ndarray, dt: float, min_speed: float
+) -> np.ndarray:
+    """Distance made good along the commanded path over that path's length (robots,).
+
+    The commanded displacement integrates the planar command (ticks - 1, 2), given in the robot's
+    heading frame, along each robot's own heading (yaw (ticks, robots), the heading at the end of
+    each tick); the robot's displacement from the first to the last tick (positions (ticks,
+    robots, 2)) is projected on it. 1: as far as commanded, 0: nowhere (or sideways), negative:
+    backwards (a robot sliding down a slope it was sent up). NaN where the commanded path is
+    shorter than ``min_speed`` times the time (turning in place)."""
+    c, s = np.cos(yaw[1:]), np.sin(yaw[1:])
+    cx, cy = command_xy[..., 0], command_xy[..., 1]
+    planned = np.stack([c * cx - s * cy, s * cx + c * cy], axis=-1).sum(axis=0) * dt
+    moved = position_xy[-1] - position_xy[0]
+    length_sq = np.sum(planned**2, axis=-1)
+    duration = (position_xy.shape[0] - 1) * dt
+    defined = length_sq >= (min_speed * duration) ** 2
+    return np.where(defined, np.sum(moved * planned, axis=-1) / np.where(defined, length_sq, 1.0), np.nan)
+
+
 def tilt_statistics(roll_pitch: np.ndarray) -> dict[str, np.ndarray]:
     """Per-robot roll and pitch RMS and largest magnitude over time, from (ticks, robots, 2)."""
     return {

@@ -175,10 +175,12 @@ def test_projection_along_tilted_gravity_onto_the_floor():
 
 
 def test_progress_and_mobility_of_robots_at_known_speeds():
-    """Four robots under a 0.12 m/s command along +x, pose sampled for 5 s: at 0.12 m/s
-    (progress 1), sideways at 0.07 m/s (progress 0.58, mobile: straight-line distance counts,
-    not heading), 0.05 m/s (0.42: survives but stalls, not mobile), and one that falls (neither).
-    Turning in place has no progress to measure and leaves mobility to survival."""
+    """Six robots under a 0.12 m/s forward command, pose sampled for 5 s: at the command (progress
+    1); diagonally at 0.07 m/s in x and y (0.58: only the distance along the command counts,
+    mobile); at 0.05 m/s (0.42: survives but stalls, not mobile); one that falls (neither);
+    backwards at the command (-1, a robot sliding down the slope it was sent up); and one heading
+    along +y that walks +y (1: the command is in the robot's frame). Turning in place has no
+    progress to measure and leaves mobility to survival."""
     from hexapod_mjx.controllers import walking
     from hexapod_mjx.eval import battery
 
@@ -187,26 +189,30 @@ def test_progress_and_mobility_of_robots_at_known_speeds():
     ticks = int(round(5.0 / dt))
     t = np.arange(ticks) * dt
     standing = ctrl.robot.pose.standing_height
-    base = np.zeros((ticks, 4, 7))
+    base = np.zeros((ticks, 6, 7))
     base[..., 2], base[..., 3] = standing, 1.0
     base[:, 0, 0] = 0.12 * t
-    base[:, 1, 1] = 0.07 * t
+    base[:, 1, 0] = base[:, 1, 1] = 0.07 * t
     base[:, 2, 0] = 0.05 * t
     base[:, 3, 0] = 0.12 * t
     base[ticks // 2 :, 3, 2] = 0.3 * standing  # on its belly half way
+    base[:, 4, 0] = -0.12 * t
+    base[:, 5, 3], base[:, 5, 6] = np.cos(np.pi / 4), np.sin(np.pi / 4)  # yaw pi / 2
+    base[:, 5, 1] = 0.12 * t
     command = np.tile([0.12, 0.0, 0.0], (ticks, 1))
     skip = int(round(ctrl.gait.cycle_time / dt))
     down, values = battery.pose_metrics(ctrl, base, command, skip)
-    assert down.tolist() == [False, False, False, True]
-    np.testing.assert_allclose(values["progress_ratio"][:3], [1.0, 0.07 / 0.12, 0.05 / 0.12], rtol=1e-9)
-    assert values["mobility"].tolist() == [1.0, 1.0, 0.0, 0.0]
+    assert down.tolist() == [False, False, False, True, False, False]
+    np.testing.assert_allclose(
+        values["progress_ratio"][[0, 1, 2, 4, 5]], [1.0, 0.07 / 0.12, 0.05 / 0.12, -1.0, 1.0], rtol=1e-9
+    )
+    assert values["mobility"].tolist() == [1.0, 1.0, 0.0, 0.0, 0.0, 1.0]
     standing_only = battery.only_standing(values, ~down)
-    assert standing_only["mobility"].tolist() == [1.0, 1.0, 0.0, 0.0]
+    assert standing_only["mobility"].tolist() == [1.0, 1.0, 0.0, 0.0, 0.0, 1.0]
     assert np.isnan(standing_only["progress_ratio"][3])
-    summary = battery.summarize_metrics(standing_only)
-    mobility = summary["mobility"]
+    mobility = battery.summarize_metrics(standing_only)["mobility"]
     assert mobility["mean"] == 0.5 and mobility["ci_low"] < 0.5 < mobility["ci_high"]
     turning = np.tile([0.0, 0.0, 0.3], (ticks, 1))
     _, values = battery.pose_metrics(ctrl, base, turning, skip)
     assert np.isnan(values["progress_ratio"]).all()
-    assert values["mobility"].tolist() == [1.0, 1.0, 1.0, 0.0]
+    assert values["mobility"].tolist() == [1.0, 1.0, 1.0, 0.0, 1.0, 1.0]

@@ -44,6 +44,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from hexapod_mjx import provenance, scaleout
+from hexapod_mjx.constants import THESIS_TILT_BAND
 from hexapod_mjx.controllers import config as controller_config
 from hexapod_mjx.params import Validated, from_dict, param, to_dict
 from hexapod_mjx.sim import HexapodSim, engine_param, resolve_engine
@@ -318,7 +319,8 @@ class Tuner:
         """Each named u on `robots` randomized robots never used in tuning (a different key
         stream: ``PRNGKey(key)``, not ``fold_in(seed, g)``), ``seconds`` long of which the first
         ``settle_seconds`` are not scored, common random numbers across the candidates. Returns
-        name -> {term: mean, ``<term>_std``, falls}."""
+        name -> {term: mean, ``<term>_std``, falls, the worst robot's peak tilt and current-limit
+        fraction, the robots whose peak tilt left the thesis's 0.05 rad band}."""
         rollout = dataclasses.replace(self.config.rollout, seconds=seconds, settle_seconds=settle_seconds)
         objective = Objective(self.sim, self.space, self.config.weights, rollout)
         names = list(candidates)
@@ -340,6 +342,8 @@ class Tuner:
                 row[k] = float(v.mean())
                 row[f"{k}_std"] = float(v.std())
             row["tilt_max_all"] = float(sel["tilt_max"].max())
+            row["outside_tilt_band"] = int((sel["tilt_max"] > THESIS_TILT_BAND).sum())
+            row["saturated_fraction_max"] = float(sel["saturated_fraction"].max())
             out[name] = row
         return out
 
