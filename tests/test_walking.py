@@ -20,12 +20,6 @@ from hexapod_mjx.eval.walk import Segment, walk_rollout, walk_rollouts
 CTRL = walking.WalkingController()
 
 
-# The thesis controller's default parameters on this job (`hexapod walk --params thesis`, 64 robots,
-# 20 s, 0.12 m/s command; 2026-12-13): speed and electrical cost of transport.
-THESIS_SPEED = 0.106
-THESIS_COT = 1.60
-
-
 @pytest.fixture(scope="module")
 def tripod_walk(tmp_path_factory):
     """The README's main job, `hexapod walk` on its defaults: 64 robots, 20 s, the tuned tripod
@@ -36,15 +30,18 @@ def tripod_walk(tmp_path_factory):
 
 
 def test_default_tripod_walk(tripod_walk):
-    """The tuned default beats the thesis defaults physically on starts tuning never saw (issue 5):
-    electrical cost of transport >= 25 % lower while walking faster, roll and pitch inside the
-    thesis's 0.05 rad band, no falls (measured: CoT 0.80, 0.152 m/s, roll/pitch max 0.006/0.009)."""
+    """The tuned default meets the faster default's goals (issue 26, part 3) on starts tuning never
+    saw: every robot at >= 0.30 m/s (1 body length/s), electrical cost of transport <= 1.0 (so
+    also >= 25 % under the thesis defaults' 1.60, issue 5), roll and pitch inside the thesis's
+    0.05 rad band, the current limit binding on <= 2 % of the ticks, no falls (measured: 0.419
+    m/s, slowest 0.412, CoT 0.70, roll/pitch max 0.009/0.014, the limit never binding)."""
     metrics, _ = tripod_walk
     print({k: v for k, v in metrics.items() if k != "segments"})
     assert metrics["batch"] == 64 and metrics["seconds"] == 20.0 and metrics["dtype"] == "float32"
     assert metrics["params"] == "tuned" and metrics["falls"] == 0
-    assert metrics["cost_of_transport"] <= 0.75 * THESIS_COT
-    assert metrics["speed_min_mps"] >= 1.3 * THESIS_SPEED
+    assert metrics["speed_min_mps"] >= 0.30
+    assert metrics["cost_of_transport"] <= 1.0
+    assert metrics["saturated_fraction"] <= 0.02
     assert metrics["roll_max_abs"] <= 0.05  # thesis ch. 8: within 0.05 rad while walking
     assert metrics["pitch_max_abs"] <= 0.05
     assert metrics["roll_rms"] <= 0.01 and metrics["pitch_rms"] <= 0.01
