@@ -723,7 +723,8 @@ def run_battery(
         twin,
         noise=False,
     )
-    results["sim_to_sim_c"] = ScenarioResult(c_scenario, summarize_metrics(values), series)
     timings["sim_to_sim_c_s"] = time.perf_counter() - start
     log(f"sim-to-sim: C MuJoCo {len(poses)} robots x {size.seconds:g} s in {timings['sim_to_sim_c_s']:.1f} s")
-    return results, timings
+    ordered = {s.name: results[s.name] for s in scenarios(size)}  # the battery's order, the twin too
+    ordered["sim_to_sim_c"] = ScenarioResult(c_scenario, summarize_metrics(values), series)
+    return ordered, timings

@@ -51,6 +51,7 @@ def test_the_objective_uses_the_one_cost_of_transport():
         energy=jnp.array([100.0, 100.0]),
         tilt_sq=jnp.zeros((2, 2)),
         tilt_max=jnp.zeros(2),
+        saturated=jnp.array([25.0, 0.0]),
         fallen=jnp.zeros(2, bool),
         ticks=jnp.array([250.0, 250.0]),
     )
@@ -64,6 +65,7 @@ def test_the_objective_uses_the_one_cost_of_transport():
         rtol=1e-9,
     )
     np.testing.assert_allclose(terms["speed"], [0.4, 0.001], rtol=1e-12)  # the speed term: forward
+    np.testing.assert_allclose(terms["saturated_fraction"], [0.1, 0.0], rtol=1e-12)  # 25 of 250 ticks
 
 
 def test_the_speed_of_progress_is_the_straight_line_distance_over_the_time():

@@ -77,6 +77,7 @@ def test_quick_report_writes_metrics_for_every_scenario(quick_report):
     per = metrics["thesis"]
     expected = {s.name for s in battery.scenarios(battery.QUICK)} | {"sim_to_sim_c"}
     assert set(per) == expected == set(run["scenarios"])
+    assert list(per) == [s.name for s in battery.scenarios(battery.QUICK)] + ["sim_to_sim_c"]  # in order
     if residual:  # the whole battery, with the policy in the MJX and the C MuJoCo loops
         assert set(metrics["residual"]) == expected
         assert metrics["residual"]["nominal"]["survival"]["mean"] == 1.0
