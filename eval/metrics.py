@@ -100,9 +100,7 @@ def progress_ratio(
     robots, 2)) is projected on it. 1: as far as commanded, 0: nowhere (or sideways), negative:
     backwards (a robot sliding down a slope it was sent up). NaN where the commanded path is
     shorter than ``min_speed`` times the time (turning in place)."""
-    c, s = np.cos(yaw[1:]), np.sin(yaw[1:])
-    cx, cy = command_xy[..., 0], command_xy[..., 1]
-    planned = np.stack([c * cx - s * cy, s * cx + c * cy], axis=-1).sum(axis=0) * dt
+    planned = rotate_to_body(command_xy, -yaw[1:], xp=np).sum(axis=0) * dt  # heading frame to world
     moved = position_xy[-1] - position_xy[0]
     length_sq = np.sum(planned**2, axis=-1)
     duration = (position_xy.shape[0] - 1) * dt
