@@ -2,7 +2,8 @@
 
 `sample_variation(rng, sim, ranges)` returns a `hexapod_mjx.sim.PhysicsVariation` (friction, body
 masses and inertias, torso centre of mass, SEA spring stiffness, torque constant, actuation
-delay, IMU noise and encoder resolution) that `HexapodSim.init_one` builds the robot with; the
+delay, IMU noise and encoder resolution, and the floor's incline when `RandomizationParams.slope`
+allows one) that `HexapodSim.init_one` builds the robot with; the
 env calls it inside `reset(rng)`, so every episode of every robot sees a new draw (not one draw
 at construction). Pure and jit/vmap-safe.
 """
@@ -17,7 +18,7 @@ import jax.numpy as jnp
 from hexapod_mjx import constants as C
 from hexapod_mjx.model import START_DROP, START_JOINT_SPREAD, start_pose
 from hexapod_mjx.params import Validated, param
-from hexapod_mjx.sim import HexapodSim, PhysicsVariation
+from hexapod_mjx.sim import HexapodSim, PhysicsVariation, slope_gravity
 
 
 def _range(default: tuple[float, float], unit: str, lo: float, hi: float | None, why: str):
@@ -42,9 +43,25 @@ class RandomizationParams(Validated):
     encoder_step_scale: tuple[float, float] = _range(
         (1.0, 2.0), "-", 1.0, 100.0, "encoder resolution (2: half the counts per revolution)"
     )
+    slope: tuple[float, float] = _range(
+        (0.0, 0.0),
+        "deg",
+        0.0,
+        30.0,
+        "the floor's incline, uphill in a uniformly random direction (`sim.slope_gravity`: gravity "
+        "tilted); (0, 0): level, and no draw (the other draws do not change with this range)",
+    )
+    sloped_fraction: float = param(
+        1.0,
+        unit="-",
+        lo=0.0,
+        hi=1.0,
+        source="chosen",
+        why="the chance that a reset draws a slope from `slope`; otherwise the floor is level",
+    )
 
     def _check_relations(self) -> None:
-        for name in (f.name for f in self.__dataclass_fields__.values()):
+        for name in (f.name for f in self.__dataclass_fields__.values() if f.name != "sloped_fraction"):
             lo, hi = getattr(self, name)
             if not lo <= hi:
                 raise ValueError(f"RandomizationParams.{name} = {(lo, hi)!r}; allowed: low <= high")
@@ -79,12 +96,27 @@ def sample_variation(rng: jax.Array, sim: HexapodSim, ranges: RandomizationParam
         body_inertia=nominal.body_inertia * mass[:, None],
         body_ipos=com,
         tendon_stiffness=nominal.tendon_stiffness * uniform("spring_scale", nominal.tendon_stiffness.shape),
-        gravity=nominal.gravity,
+        gravity=_gravity(rng, ranges.slope, ranges.sloped_fraction, nominal.gravity),
         torque_constant_scale=uniform("torque_constant_scale"),
         delay=uniform("delay"),
         noise_scale=uniform("noise_scale"),
         encoder_step_scale=uniform("encoder_step_scale"),
     )
+
+
+def _gravity(rng: jax.Array, slope: tuple[float, float], fraction: float, level: jax.Array) -> jax.Array:
+    """Gravity on a floor of random incline in `slope` (degrees) with probability `fraction`, else
+    level, in a random uphill direction; `level` itself when the range is (0, 0) or the fraction
+    0. Its keys fold out of `rng` (the eight draws of `sample_variation` stay what they were
+    without a slope)."""
+    if slope[1] == 0.0 or fraction == 0.0:  # low <= high, both >= 0: the range (0, 0)
+        return level
+    k_slope, k_uphill, k_sloped = jax.random.split(jax.random.fold_in(rng, 8), 3)
+    dtype = level.dtype
+    incline = jax.random.uniform(k_slope, (), dtype, minval=slope[0], maxval=slope[1])
+    incline = jnp.where(jax.random.uniform(k_sloped, (), dtype) < fraction, incline, 0.0)
+    uphill = jax.random.uniform(k_uphill, (), dtype, minval=-jnp.pi, maxval=jnp.pi)
+    return slope_gravity(incline, uphill, jnp).astype(dtype)
 
 
 def random_pose(rng: jax.Array, sim: HexapodSim, joint_noise: float = START_JOINT_SPREAD) -> jax.Array:

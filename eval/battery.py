@@ -40,7 +40,13 @@ from hexapod_mjx.eval.walk import (
     walk_rollouts,
 )
 from hexapod_mjx.params import HexapodParams, TerrainParams
-from hexapod_mjx.sim import HexapodSim, PhysicsVariation, roll_pitch_from_quat, yaw_from_quat
+from hexapod_mjx.sim import (
+    HexapodSim,
+    PhysicsVariation,
+    roll_pitch_from_quat,
+    slope_gravity,
+    yaw_from_quat,
+)
 
 SEED = 8000  # held out: tests, tuning and training draw from other seeds
 ROBOT_MASS = HexapodParams().total_mass  # kg, the robot as built (pushes are quoted against it)
@@ -368,15 +374,6 @@ def scenario_variation(sim: HexapodSim, scenario: Scenario) -> PhysicsVariation:
             body_inertia=v.body_inertia.at[t].add(parallel),
         )
     return v
-
-
-def slope_gravity(slope: float, uphill: Any, xp: Any = np) -> Any:
-    """Gravity (..., 3) m/s^2 on a floor inclined by `slope` degrees whose uphill direction is
-    `uphill` (...,) rad from the world's x axis, in the floor's frame: a slope is the flat floor
-    with gravity tilted, -g (sin(slope) h + cos(slope) z), h the uphill unit vector."""
-    a = np.radians(slope)
-    h = xp.stack([xp.cos(uphill), xp.sin(uphill), xp.zeros_like(uphill)], axis=-1)
-    return -C.GRAVITY * (np.sin(a) * h + np.cos(a) * xp.asarray([0.0, 0.0, 1.0]))
 
 
 def scenario_variations(

@@ -113,6 +113,15 @@ class PhysicsVariation:
     encoder_step_scale: jax.Array  # () multiplies both encoders' resolution (>= 1: coarser)
 
 
+def slope_gravity(slope: Any, uphill: Any, xp: Any = np) -> Any:
+    """Gravity (..., 3) m/s^2 on a floor inclined by `slope` degrees (scalar or (...,)) whose uphill
+    direction is `uphill` (...,) rad from the world's x axis, in the floor's frame: a slope is the
+    flat floor with gravity tilted, -g (sin(slope) h + cos(slope) z), h the uphill unit vector."""
+    a = xp.radians(xp.asarray(slope, dtype=float))[..., None]
+    h = xp.stack([xp.cos(uphill), xp.sin(uphill), xp.zeros_like(uphill)], axis=-1)
+    return -C.GRAVITY * (xp.sin(a) * h + xp.cos(a) * xp.asarray([0.0, 0.0, 1.0]))
+
+
 @struct.dataclass
 class SimState:
     """Simulation state. Batched (`reset`, `step`): every field has a leading batch axis;

@@ -106,6 +106,36 @@ def test_randomization_is_redrawn_at_every_reset_within_its_ranges(env):
     assert np.array_equal(fixed.tendon_stiffness, nominal.tendon_stiffness)
 
 
+def test_a_random_slope_tilts_gravity_and_leaves_the_other_draws_alone():
+    """A slope range draws each robot's incline and uphill direction: |g| stays 9.81, the angle
+    from the floor's normal is the incline (within the range and spread over it), the uphill
+    directions go all the way round, and every other draw is the one of the same key without
+    slopes (level robots stay bit for bit what they were)."""
+    sim = HexapodSim()
+    keys = jax.random.split(jax.random.PRNGKey(4), 256)
+    level = jax.vmap(lambda k: randomize.sample_variation(k, sim, randomize.RandomizationParams()))(keys)
+    sloped_ranges = randomize.RandomizationParams(slope=(2.0, 10.0))
+    sloped = jax.vmap(lambda k: randomize.sample_variation(k, sim, sloped_ranges))(keys)
+    assert np.array_equal(
+        level.gravity, np.broadcast_to(sim.nominal_variation().gravity, level.gravity.shape)
+    )
+    g = np.asarray(sloped.gravity, np.float64)
+    np.testing.assert_allclose(np.linalg.norm(g, axis=-1), 9.81, rtol=1e-6)
+    incline = np.degrees(np.arccos(-g[:, 2] / np.linalg.norm(g, axis=-1)))
+    assert incline.min() >= 2.0 - 1e-3 and incline.max() <= 10.0 + 1e-3
+    assert incline.min() < 2.5 and incline.max() > 9.5
+    downhill = np.arctan2(g[:, 1], g[:, 0])
+    assert np.ptp(downhill) > 1.9 * np.pi
+    for name in ("pair_friction", "body_mass", "body_ipos", "tendon_stiffness", "delay", "noise_scale"):
+        assert np.array_equal(getattr(level, name), getattr(sloped, name)), name
+    half = randomize.RandomizationParams(slope=(2.0, 10.0), sloped_fraction=0.5)
+    g_half = np.asarray(jax.vmap(lambda k: randomize.sample_variation(k, sim, half))(keys).gravity)
+    on_slope = g_half[:, 2] > -9.81 + 1e-4
+    assert 0.4 < on_slope.mean() < 0.6  # 256 draws: about half on a slope, the rest level
+    assert np.array_equal(g_half[~on_slope], level.gravity[~on_slope])
+    assert np.allclose(g_half[on_slope], g[on_slope])  # the same incline and direction when sloped
+
+
 def test_bad_randomization_ranges_are_rejected():
     with pytest.raises(
         ValueError, match=r"RandomizationParams.friction = \(1.0, 0.5\); allowed: low <= high"
@@ -113,6 +143,8 @@ def test_bad_randomization_ranges_are_rejected():
         randomize.RandomizationParams(friction=(1.0, 0.5))
     with pytest.raises(ValueError, match="RandomizationParams.delay"):
         randomize.RandomizationParams(delay=(0.0, 0.5))
+    with pytest.raises(ValueError, match=r"RandomizationParams.slope"):
+        randomize.RandomizationParams(slope=(0.0, 40.0))
 
 
 def test_per_robot_delay_goes_through_the_delay_line():

@@ -23,7 +23,7 @@ import pytest
 
 from hexapod_mjx.eval import battery, evaluate, runtime_eval
 from hexapod_mjx.eval.walk import Segment
-from hexapod_mjx.sim import HexapodSim
+from hexapod_mjx.sim import HexapodSim, slope_gravity
 
 CACHE = os.environ.get("HEXAPOD_JAX_CACHE", str(pathlib.Path(__file__).parent.parent / ".jax_cache"))
 FIGURES = (
@@ -318,7 +318,7 @@ def test_one_push_per_robot_in_the_hard_tier_carries_its_impulse():
 
 
 def test_a_slope_is_gravity_tilted_in_each_robots_heading():
-    g = battery.slope_gravity(10.0, np.array([0.0, np.pi / 2]))
+    g = slope_gravity(10.0, np.array([0.0, np.pi / 2]))
     assert np.allclose(np.linalg.norm(g, axis=-1), 9.81)
     # 10 degrees from the floor's normal, pulling downhill: against the uphill direction
     assert np.allclose(np.degrees(np.arccos(-g[:, 2] / 9.81)), 10.0)

@@ -82,7 +82,7 @@ def test_resume_continues_the_run_that_did_not_stop(env, tmp_path):
     assert all(torch.equal(expected[k], got[k]) for k in expected)
 
 
-def test_run_stops_at_max_iterations_checkpoints_and_refuses_to_overwrite(env, tmp_path):
+def test_run_stops_at_max_iterations_checkpoints_and_refuses_to_overwrite(env, tmp_path, capsys):
     cfg = dataclasses.replace(CFG, max_iterations=3)
     rows = []
     trainer = residual_train.run(cfg, tmp_path, progress=rows.append, env=env)
@@ -98,6 +98,13 @@ def test_run_stops_at_max_iterations_checkpoints_and_refuses_to_overwrite(env, t
         residual_train.run(cfg, tmp_path, env=env)
     longer = dataclasses.replace(cfg, max_iterations=4)
     assert residual_train.run(longer, tmp_path, resume=True, env=env).iteration == 4
+    # the run keeps its base controller itself, not only the name of a file that may change
+    stored = residual_train.stored_base(tmp_path)
+    assert config.controller_document(*stored) == config.controller_document(*config.default_controller())
+    del meta["base_controller_document"]
+    (tmp_path / residual_train.META).write_text(json.dumps(meta))
+    assert residual_train.stored_base(tmp_path) is None  # an older run: today's file, with a warning
+    assert "names its base only as 'checkpoints/tuned_gait.json'" in capsys.readouterr().err
 
 
 def test_export_onnx_equals_torch_on_recorded_observations(env, tmp_path):
@@ -299,10 +306,15 @@ def test_a_run_of_an_older_version_is_not_resumed_on_todays_defaults(tmp_path, c
     assert "resuming would train on today's defaults" in capsys.readouterr().err
     assert main(["train", "--resume", str(tmp_path / "nowhere"), "--jax-cache", ""]) == 2
     assert f"--resume {tmp_path / 'nowhere'}: " in capsys.readouterr().err
-    current = dataclasses.replace(CFG, entropy_coef=0.0)
+    current = dataclasses.replace(CFG, entropy_coef=0.0, slope=(1.0, 5.0))
     (tmp_path / "new").mkdir()
     (tmp_path / "new" / residual_train.META).write_text(json.dumps({"config": to_dict(current)}))
     assert residual_train.stored_config(tmp_path / "new") == current
+    before_slopes = {
+        k: v for k, v in to_dict(current).items() if k not in ("slope", "sloped_fraction")
+    }  # trained on level floors
+    (tmp_path / "new" / residual_train.META).write_text(json.dumps({"config": before_slopes}))
+    assert residual_train.stored_config(tmp_path / "new") == dataclasses.replace(current, slope=(0.0, 0.0))
 
 
 def test_the_comparison_command_names_what_a_run_lacks(tmp_path, capsys):

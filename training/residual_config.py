@@ -81,6 +81,25 @@ class TrainConfig(Validated):
         source="chosen",
         why="robots never pushed (the first of the batch): flat walking keeps its share of the reward",
     )
+    slope: tuple[float, float] = param(
+        (0.0, 0.0),
+        unit="deg",
+        lo=0.0,
+        hi=30.0,
+        source="issue",
+        why="floor incline range of the training robots, redrawn at every reset (uphill in a random "
+        "direction; `envs.randomize.RandomizationParams.slope`); the held-out comparison is level. "
+        "Level by default: on the default gait a 5 (10) deg slope makes the base's reward per step "
+        "-1.0 (-3.2) against +0.8 level, so a fall would pay (docs/TRAINING.md, run 5)",
+    )
+    sloped_fraction: float = param(
+        0.5,
+        unit="-",
+        lo=0.0,
+        hi=1.0,
+        source="chosen",
+        why="the share of resets on a slope (the rest level: the goals are judged on level floors)",
+    )
     current_scale: float = param(
         residual.DEFAULT_SCALES.current,
         unit="A",

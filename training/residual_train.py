@@ -35,6 +35,7 @@ import io
 import json
 import os
 import random
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -47,6 +48,7 @@ from rsl_rl.runners import OnPolicyRunner
 from hexapod_mjx import provenance, scaleout
 from hexapod_mjx.controllers import config as controller_config
 from hexapod_mjx.envs.hexapod_env import HexapodEnv
+from hexapod_mjx.envs.randomize import RandomizationParams
 from hexapod_mjx.envs.rsl_rl_env import RslRlVecEnv
 from hexapod_mjx.envs.task import TaskParams
 from hexapod_mjx.params import from_dict, to_dict
@@ -97,10 +99,20 @@ def make_env(
     several processes this process's share of it (`process_envs`, `process_seed`). `num_envs`:
     that many robots instead, seeded with ``cfg.seed`` (a benchmark's batch)."""
     base = controller or controller_config.default_controller()
-    env = HexapodEnv(task_params(cfg), ctrl=base.controller, engine=resolve_engine(cfg.engine))
+    ranges = RandomizationParams(slope=cfg.slope, sloped_fraction=cfg.sloped_fraction)
+    env = HexapodEnv(
+        task_params(cfg), ctrl=base.controller, randomization=ranges, engine=resolve_engine(cfg.engine)
+    )
     if num_envs is not None:
         return RslRlVecEnv(env, num_envs=num_envs, seed=cfg.seed)
     return RslRlVecEnv(env, num_envs=process_envs(cfg), seed=process_seed(cfg))
+
+
+def comparison_env(cfg: TrainConfig, controller: controller_config.ControllerFile) -> RslRlVecEnv:
+    """The held-out comparison's batch (`eval.residual_compare`): the run's task over
+    `controller`, ``num_envs`` robots in one process, on level floors (``slope`` (0, 0)), so a
+    run's figures compare with those of runs trained without slopes."""
+    return make_env(dataclasses.replace(cfg, slope=(0.0, 0.0)), controller, num_envs=cfg.num_envs)
 
 
 def _distributed() -> bool:
@@ -452,7 +464,13 @@ def stored_config(run_dir: str | Path) -> TrainConfig:
     """
     meta_path = Path(run_dir) / META
     # a run from before the engine setting stepped MJX: it resumes on MJX
-    config = {"engine": "mjx", **json.loads(meta_path.read_text())["config"]}
+    # and one from before slopes trained on level floors
+    config = {
+        "engine": "mjx",
+        "slope": (0.0, 0.0),
+        "sloped_fraction": 0.5,
+        **json.loads(meta_path.read_text())["config"],
+    }
     missing = sorted({f.name for f in dataclasses.fields(TrainConfig)} - set(config))
     if missing:
         raise ValueError(
@@ -460,6 +478,29 @@ def stored_config(run_dir: str | Path) -> TrainConfig:
             "settings existed); resuming would train on today's defaults for them"
         )
     return from_dict(TrainConfig, config)
+
+
+def stored_base(run_dir: str | Path) -> controller_config.ControllerFile | None:
+    """The base controller a run in `run_dir` was trained on (its meta.json), or None for a run
+    from before meta.json held it, which names only ``checkpoints/tuned_gait.json`` (today's file,
+    which may not be the one that run used: a warning on stderr says so).
+
+    Raises:
+      ValueError: the stored base is not a valid controller document.
+    """
+    meta_path = Path(run_dir) / META
+    meta = json.loads(meta_path.read_text())
+    if "base_controller_document" in meta:
+        return controller_config.parse_controller_document(
+            meta["base_controller_document"], f"{meta_path}: base_controller_document"
+        )
+    print(
+        f"WARNING: {meta_path} names its base only as {meta.get('base_controller')!r}; using today's "
+        "file (the default gait changed on 2026-12-24: runs before it used "
+        "checkpoints/tune-cmaes-s0/tuned_gait.json)",
+        file=sys.stderr,
+    )
+    return None
 
 
 def run(
@@ -490,7 +531,7 @@ def run(
             f"{run_dir} already holds a training run ({META}); resume it with --resume or choose "
             "another --run-dir"
         )
-    trainer = Trainer(cfg, run_dir, env)
+    trainer = Trainer(cfg, run_dir, env, base=stored_base(run_dir) if resume else None)
     if resume:
         trainer.restore()
     elif scaleout.is_main():
@@ -499,6 +540,7 @@ def run(
             "config": to_dict(cfg),
             **run_metadata((*provenance.PACKAGES, "torch", "rsl-rl-lib")),
             "base_controller": f"checkpoints/{controller_config.DEFAULT_FILE}",
+            "base_controller_document": controller_config.controller_document(*trainer.base),
         }
         meta_path.write_text(json.dumps(meta, indent=2) + "\n")
     while True:

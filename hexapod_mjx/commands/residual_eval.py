@@ -109,13 +109,14 @@ def _command_results(args: Any) -> dict[str, Any] | int:
             return 2
         try:
             cfg = residual_train.stored_config(run_dir)
+            base = residual_train.stored_base(run_dir)
         except ValueError as e:
             print(f"hexapod residual-eval: {e}", file=sys.stderr)
             return 2
         gain = 1.0 if args.residual_gain is None else args.residual_gain
-        trainer = residual_train.Trainer(cfg, run_dir)
+        trainer = residual_train.Trainer(cfg, run_dir, base=base)
         trainer.restore()  # reads the run only: rsl-rl opens its TensorBoard writer in learn()
-        env, actor = trainer.env, trainer.runner.alg.actor.eval()
+        env, actor = residual_train.comparison_env(cfg, trainer.base), trainer.runner.alg.actor.eval()
         described = {"run_dir": str(run_dir), "iterations": trainer.iteration}
     return {
         **described,

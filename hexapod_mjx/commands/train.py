@@ -190,7 +190,7 @@ def run(args: argparse.Namespace) -> int:
             print("[train] held-out comparison with the base controller ...", file=sys.stderr, flush=True)
             actor = trainer.runner.alg.actor.eval()
             summary["heldout"] = residual_compare.compare(
-                trainer.env,
+                residual_train.comparison_env(trainer.cfg, trainer.base),
                 actor,
                 args.eval_seconds,
                 log=lambda s: print(f"[train] {s}", file=sys.stderr),
