@@ -5,6 +5,8 @@ exported policy, at a residual gain and on a reset stream of one's choice, writi
     hexapod residual-eval RUN_DIR [--residual-gain G] [--seed S] [--seconds S] [--json FILE]
     hexapod residual-eval --policy POLICY.json [--robots N] [--residual-gain G] [--seed S]
 
+Both take ``--engine`` (default: C MuJoCo on a CPU, as ``hexapod train``).
+
 Prints the JSON on stdout; a refused input (a run or policy that is missing or does not
 validate, ``--robots`` without ``--policy``) is one line on stderr and exit status 2.
 """
@@ -13,11 +15,13 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import sys
 from pathlib import Path
 from typing import Any
 
 from hexapod_mjx.commands.args import (
+    add_engine_argument,
     positive_float_arg,
     positive_int_arg,
     refuse,
@@ -52,6 +56,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="N",
         help="batch size with --policy (default: the policy's training batch)",
     )
+    add_engine_argument(parser)
     parser.add_argument("--json", metavar="FILE", help="also write the results to FILE")
 
 
@@ -71,6 +76,7 @@ def _command_results(args: Any) -> dict[str, Any] | int:
     """The comparison `run` asked for, or the exit status 2 of a refused input (said on stderr)."""
     from hexapod_mjx.envs.rsl_rl_env import RslRlVecEnv
     from hexapod_mjx.eval.residual_compare import HELDOUT_SEED, compare, exported_actor
+    from hexapod_mjx.sim import resolve_engine
     from hexapod_mjx.training import residual_train
 
     if args.seed is None:
@@ -98,7 +104,9 @@ def _command_results(args: Any) -> dict[str, Any] | int:
         gain = policy.scales.gain if args.residual_gain is None else args.residual_gain
         robots = args.robots or int(doc.get("training", {}).get("config", {}).get("num_envs", 256))
         described = {"policy": str(args.policy), "robots": robots}
-        env = RslRlVecEnv(HexapodEnv(task, ctrl=base.controller), num_envs=robots)
+        env = RslRlVecEnv(
+            HexapodEnv(task, ctrl=base.controller, engine=resolve_engine(args.engine)), num_envs=robots
+        )
         actor = exported_actor(policy.ops)
     else:
         run_dir = args.run_dir
@@ -116,7 +124,8 @@ def _command_results(args: Any) -> dict[str, Any] | int:
         gain = 1.0 if args.residual_gain is None else args.residual_gain
         trainer = residual_train.Trainer(cfg, run_dir, base=base)
         trainer.restore()  # reads the run only: rsl-rl opens its TensorBoard writer in learn()
-        env, actor = residual_train.comparison_env(cfg, trainer.base), trainer.runner.alg.actor.eval()
+        env = residual_train.comparison_env(dataclasses.replace(cfg, engine=args.engine), trainer.base)
+        actor = trainer.runner.alg.actor.eval()
         described = {"run_dir": str(run_dir), "iterations": trainer.iteration}
     return {
         **described,
