@@ -122,6 +122,10 @@ def test_export_onnx_equals_torch_on_recorded_observations(env, tmp_path):
     name = session.get_inputs()[0].name  # rsl-rl exports one observation per call (batch 1)
     onnx_actions = np.concatenate([session.run(None, {name: o[None]})[0] for o in obs])
     np.testing.assert_allclose(onnx_actions, torch_actions, atol=1e-6)
+    # torch writes each node's Python stack trace (this machine's file paths) into the ONNX file:
+    # the export leaves them out, and with them every path of the exporting machine
+    text = onnx_path.read_bytes()
+    assert b"site-packages" not in text and str(Path(__file__).parent.parent).encode() not in text
     doc = json.loads((tmp_path / "export" / residual_export.METADATA).read_text())
     task = residual_train.task_params(CFG)
     assert doc["observation_size"] == 118 and doc["action_size"] == 36

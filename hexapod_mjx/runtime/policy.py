@@ -85,11 +85,21 @@ def ops_from_onnx(path: str | os.PathLike) -> tuple[list[PolicyOp], str, str, in
     return ops, inputs[0].name, graph.output[0].name, int(dims[-1]), int(out_dims[-1])
 
 
+TRACE_KEY = "pkg.torch.onnx.stack_trace"  # torch's exporter: the exporting machine's source paths
+
+
 def save_self_contained(source: str | os.PathLike, target: str | os.PathLike) -> None:
-    """Copies an ONNX model into one file (weights that torch wrote as external data inlined)."""
+    """Copies an ONNX model into one file (weights that torch wrote as external data inlined),
+    without the Python stack traces torch's exporter writes into each node's metadata
+    (`TRACE_KEY`: file paths of the machine that exported it; nothing the graph computes)."""
     import onnx
 
-    onnx.save_model(onnx.load(str(source)), str(target), save_as_external_data=False)
+    model = onnx.load(str(source))
+    for node in model.graph.node:
+        kept = [p for p in node.metadata_props if p.key != TRACE_KEY]
+        del node.metadata_props[:]
+        node.metadata_props.extend(kept)
+    onnx.save_model(model, str(target), save_as_external_data=False)
 
 
 def save_ops(path: str | os.PathLike, ops: list[PolicyOp]) -> None:
