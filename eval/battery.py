@@ -29,13 +29,14 @@ import numpy as np
 from hexapod_mjx import actuator
 from hexapod_mjx import constants as C
 from hexapod_mjx.controllers import walking
-from hexapod_mjx.envs.task import TaskParams, fallen
+from hexapod_mjx.envs.task import TaskParams
 from hexapod_mjx.eval import metrics as M
 from hexapod_mjx.eval.walk import (
     ResidualPolicy,
     Segment,
     WalkSeries,
     command_schedule,
+    fell,
     initial_poses,
     walk_rollouts,
 )
@@ -483,7 +484,7 @@ def pose_metrics(
     dt = robot.sim.ctrl_dt
     cycle = int(round(ctrl.gait.cycle_time / dt))
     roll_pitch = roll_pitch_from_quat(base[..., 3:7], xp=np)
-    down = fallen(base[..., 2], roll_pitch, robot.pose.standing_height, TaskParams(), xp=np).any(axis=0)
+    down = fell(robot, base, roll_pitch)
     s = slice(skip, None)
     xy = base[s, :, :2]
     yaw = np.unwrap(yaw_from_quat(base[s, :, 3:7], xp=np), axis=0)
@@ -536,8 +537,8 @@ def scenario_metrics(
 
     Returns:
       {metric: (robots,)} keyed as `METRIC_UNITS`. The first gait cycle is skipped. A robot that
-      fell (`envs.task.fallen` at any tick) or whose physics diverged has survival 0 and NaN for
-      every other metric (`only_standing`).
+      fell (`walk.fell`: `envs.task.fallen` at any tick, its height above the floor under it) or
+      whose physics diverged has survival 0 and NaN for every other metric (`only_standing`).
     """
     robot = ctrl.robot
     dt = robot.sim.ctrl_dt

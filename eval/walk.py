@@ -27,7 +27,8 @@ from hexapod_mjx.envs import closed_loop
 from hexapod_mjx.envs.randomize import random_pose
 from hexapod_mjx.envs.task import TaskParams, fallen
 from hexapod_mjx.eval import metrics as M
-from hexapod_mjx.params import PoseParams, register_pytrees
+from hexapod_mjx.model import build_model, ground_height
+from hexapod_mjx.params import HexapodParams, PoseParams, register_pytrees
 from hexapod_mjx.sim import HexapodSim, PhysicsVariation, cast_floats, roll_pitch_from_quat, yaw_from_quat
 
 register_pytrees()  # `closed_loop_scan` passes the controller to its jitted loop as a pytree
@@ -443,6 +444,17 @@ def _progress_chunk(ticks: int, per_second: int) -> int:
     return ticks
 
 
+def fell(robot: HexapodParams, base: np.ndarray, roll_pitch: np.ndarray) -> np.ndarray:
+    """Robots (robots,) that fell at any tick: `hexapod_mjx.envs.task.fallen` (the environments'
+    termination) of the torso's height above the floor under it (`model.ground_height`: on a
+    height field or steps, world z less the ground's; on the plane, world z) and its roll/pitch;
+    base (ticks, robots, 7) torso poses, roll_pitch (ticks, robots, 2)."""
+    height = base[..., 2]
+    if robot.terrain.kind != "flat":
+        height = height - ground_height(build_model(robot), base[..., :2])
+    return fallen(height, roll_pitch, robot.pose.standing_height, TaskParams(), xp=np).any(axis=0)
+
+
 def walk_metrics(ctrl: walking.WalkingController, segments: list[Segment], series: WalkSeries) -> dict:
     """Speed, roll/pitch statistics after the first gait cycle, yaw rate and falls.
 
@@ -450,14 +462,13 @@ def walk_metrics(ctrl: walking.WalkingController, segments: list[Segment], serie
     ``velocity_body_mps`` the mean (vx, vy) in the robot's own, yawing frame (the commanded
     direction), both over the robots that did not fall; roll and pitch RMS pool the time series
     of those robots. A robot has fallen when `hexapod_mjx.envs.task.fallen` (the environments'
-    termination) held at any tick.
+    termination) held at any tick, its height taken above the floor under it (`fell`).
     """
     dt = ctrl.robot.sim.ctrl_dt
     skip = int(round(ctrl.gait.cycle_time / dt))
     base = series.base
     roll_pitch = np.asarray(roll_pitch_from_quat(base[..., 3:7], xp=np))
-    standing = ctrl.robot.pose.standing_height
-    falls = fallen(base[..., 2], roll_pitch, standing, TaskParams(), xp=np).any(axis=0)
+    falls = fell(ctrl.robot, base, roll_pitch)
     ok = ~falls
     yaw = np.unwrap(yaw_from_quat(base[..., 3:7], xp=np), axis=0)
     duration = (base.shape[0] - skip - 1) * dt

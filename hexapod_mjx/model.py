@@ -421,6 +421,33 @@ def build_model(params: HexapodParams | None = None) -> mujoco.MjModel:
     return mujoco.MjModel.from_xml_string(hexapod_mjcf(params))
 
 
+def ground_height(m: mujoco.MjModel, xy: np.ndarray) -> np.ndarray:
+    """The floor's height (m, world z) under the points `xy` (..., 2) of the model `m`: 0 on the
+    plane; on a height field, the compiled field's elevation (MuJoCo's ``hfield_data``, normalized
+    to [0, 1], times its top height, plus the floor geom's z) interpolated bilinearly between its
+    samples (points outside the field: its edge). MuJoCo collides with the triangles of those
+    samples, which equals the bilinear value at the samples and along the cell edges."""
+    floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, C.FLOOR)
+    xy = np.asarray(xy, np.float64)
+    z0 = float(m.geom_pos[floor, 2])
+    if m.geom_type[floor] != mujoco.mjtGeom.mjGEOM_HFIELD:
+        return np.full(xy.shape[:-1], z0)
+    h = m.geom_dataid[floor]
+    nrow, ncol = int(m.hfield_nrow[h]), int(m.hfield_ncol[h])
+    rx, ry, top = (float(v) for v in m.hfield_size[h, :3])
+    start = int(m.hfield_adr[h])
+    grid = np.asarray(m.hfield_data[start : start + nrow * ncol]).reshape(nrow, ncol) * top
+    local = xy - np.asarray(m.geom_pos[floor, :2])
+    col = np.clip((local[..., 0] + rx) / (2 * rx) * (ncol - 1), 0.0, ncol - 1.0)
+    row = np.clip((local[..., 1] + ry) / (2 * ry) * (nrow - 1), 0.0, nrow - 1.0)
+    c0 = np.minimum(np.floor(col).astype(int), ncol - 2)
+    r0 = np.minimum(np.floor(row).astype(int), nrow - 2)
+    fc, fr = col - c0, row - r0
+    low = grid[r0, c0] * (1 - fc) + grid[r0, c0 + 1] * fc
+    high = grid[r0 + 1, c0] * (1 - fc) + grid[r0 + 1, c0 + 1] * fc
+    return z0 + low * (1 - fr) + high * fr
+
+
 def two_inertia_mjcf(
     motor_inertia: float = 0.1,
     link_inertia: float = 0.1,

@@ -306,6 +306,44 @@ def test_steps_terrain_is_blocks_of_random_height():
     assert len(np.unique(np.round(h[far], 6))) >= 20  # many different heights
 
 
+def test_ground_height_is_the_floor_a_ray_meets():
+    """`model.ground_height` under random points of a rough field and of steps equals the height at
+    which MuJoCo's own ray cast (`mj_ray`, straight down) meets the floor, within the difference
+    between bilinear and triangle interpolation (a small fraction of the roughness), and exactly 0
+    on the plane and on the level start patch."""
+    import mujoco
+
+    from hexapod_mjx.model import build_model, ground_height
+
+    rng = np.random.default_rng(3)
+    xy = rng.uniform(-1.8, 1.8, (400, 2))
+    xy = xy[np.hypot(*xy.T) > 0.7][:200]  # off the start patch, where the robot stands
+    for kind, roughness in (("heightfield", 0.12), ("steps", 0.08)):
+        m = build_model(HexapodParams().replace(terrain=dict(kind=kind, roughness=roughness, size=2.0)))
+        d = mujoco.MjData(m)
+        mujoco.mj_forward(m, d)
+        floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+        group = np.zeros(6, np.uint8)
+        group[m.geom_group[floor]] = 1
+        geomid = np.zeros(1, np.int32)
+        ray = []
+        for x, y in xy:
+            depth = mujoco.mj_ray(
+                m, d, np.array([x, y, 1.0]), np.array([0.0, 0.0, -1.0]), group, 1, -1, geomid
+            )
+            assert geomid[0] == floor
+            ray.append(1.0 - depth)
+        found = ground_height(m, xy)
+        assert found.shape == (200,) and found.max() > 0.5 * roughness
+        # bilinear against MuJoCo's triangles: they differ inside a cell by up to a quarter of the
+        # height step across it (steps: a block edge inside one 3 cm cell)
+        tolerance = 0.02 * roughness if kind == "heightfield" else 0.5 * roughness
+        np.testing.assert_allclose(found, ray, atol=tolerance)
+        assert np.median(np.abs(found - np.asarray(ray))) < 0.01 * roughness
+        assert np.all(ground_height(m, np.array([[0.0, 0.0], [0.3, -0.2]])) == 0.0)  # start patch
+    assert np.all(ground_height(build_model(HexapodParams()), xy) == 0.0)
+
+
 def test_base_controller_walks_onto_steps():
     """Four randomized robots walk 6 s at 0.1 m/s from the level start patch onto 2 cm blocks
     without falling. The blind thesis controller is slowed by block edges (2026-12-13: 0.27,

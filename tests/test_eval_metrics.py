@@ -216,3 +216,32 @@ def test_progress_and_mobility_of_robots_at_known_speeds():
     _, values = battery.pose_metrics(ctrl, base, turning, skip)
     assert np.isnan(values["progress_ratio"]).all()
     assert values["mobility"].tolist() == [1.0, 1.0, 1.0, 0.0, 1.0, 1.0]
+
+
+def test_a_robot_lying_on_a_block_has_fallen():
+    """The evaluation's fall criterion (`eval.walk.fell`) takes the torso's height above the floor
+    under it: a torso lying level 5 cm above a 15 cm block is fallen although its world z is
+    above the criterion's 0.6 x standing height, and the same torso standing at its height above
+    the block is not; on the plane, world z as before."""
+    from hexapod_mjx.eval.walk import fell
+    from hexapod_mjx.model import build_model, ground_height
+    from hexapod_mjx.params import HexapodParams
+
+    robot = HexapodParams().replace(terrain=dict(kind="steps", roughness=0.2, size=2.0))
+    grid = np.stack(np.meshgrid(np.linspace(-1.8, 1.8, 60), np.linspace(-1.8, 1.8, 60)), -1).reshape(-1, 2)
+    m = build_model(robot)
+    ground = ground_height(m, grid)
+    # the middle of a block of at least 15 cm: the ground is that high 5 cm around the point too
+    around = np.stack([ground_height(m, grid + d) for d in ((0.05, 0), (-0.05, 0), (0, 0.05))])
+    xy = grid[np.flatnonzero((ground > 0.15) & np.all(np.abs(around - ground) < 1e-9, axis=0))[0]]
+    h = float(ground_height(m, xy[None])[0])
+    standing = robot.pose.standing_height
+    lying, upright = h + 0.05, h + standing
+    assert lying > 0.6 * standing  # world z alone would call it standing
+    base = np.zeros((3, 2, 7))
+    base[:, :, :2] = xy
+    base[:, :, 3] = 1.0  # level
+    base[:, 0, 2], base[:, 1, 2] = lying, upright
+    roll_pitch = np.zeros((3, 2, 2))
+    assert fell(robot, base, roll_pitch).tolist() == [True, False]
+    assert fell(HexapodParams(), base, roll_pitch).tolist() == [False, False]  # the plane: world z
