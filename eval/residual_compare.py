@@ -144,21 +144,40 @@ def compare(
     """{scenario: {"residual": metrics, "base": metrics, "change": relative change}} for the
     ``push`` and ``flat`` scenarios (see the module docstring), with the actor's actions as
     deployed at `residual_gain` (`deployed`); ``residual_gain`` is recorded."""
-    actor = deployed(actor, residual_gain)
-    out: dict[str, Any] = {"residual_gain": residual_gain}
+    return compare_gains(env, actor, (residual_gain,), seconds, seed, log)[0]
+
+
+def compare_gains(
+    env: RslRlVecEnv,
+    actor: Callable[[TensorDict], torch.Tensor],
+    gains: tuple[float, ...],
+    seconds: float = 12.0,
+    seed: int = HELDOUT_SEED,
+    log: Callable[[str], None] = lambda _: None,
+) -> list[dict[str, Any]]:
+    """`compare` at each of `gains`, on the same robots: the base's rollouts run once per scenario
+    and are shared (one list entry per gain, in order)."""
+    out: list[dict[str, Any]] = [{"residual_gain": g} for g in gains]
     for scenario, push_scale in (("push", 1.0), ("flat", 0.0)):
-        row = {}
-        for name, policy in (("residual", actor), ("base", None)):
-            row[name] = rollout(env, policy, seconds, push_scale, seed)
-            log(f"{scenario} {name}: {row[name]}")
-            if row[name]["time_outs"] or not row[name]["scored_robot_steps"]:
-                log(
-                    f"WARNING: {scenario} {name}: {row[name]['time_outs']} time-outs and "
-                    f"{row[name]['scored_robot_steps']:.0f} scored robot-steps in the window"
-                )
-        row["change"] = {
-            k: (row["residual"][k] - row["base"][k]) / abs(row["base"][k]) if row["base"][k] else float("nan")
-            for k in ("survival", "velocity_tracking_rms", "yaw_rate_tracking_rms", "cost_of_transport")
-        }
-        out[scenario] = row
+        base = _logged(log, scenario, "base", rollout(env, None, seconds, push_scale, seed))
+        for gain, row in zip(gains, out, strict=True):
+            name = "residual" if len(gains) == 1 else f"residual at gain {gain:g}"
+            residual_metrics = rollout(env, deployed(actor, gain), seconds, push_scale, seed)
+            row[scenario] = {"residual": _logged(log, scenario, name, residual_metrics), "base": base}
+            row[scenario]["change"] = {
+                k: (residual_metrics[k] - base[k]) / abs(base[k]) if base[k] else float("nan")
+                for k in ("survival", "velocity_tracking_rms", "yaw_rate_tracking_rms", "cost_of_transport")
+            }
     return out
+
+
+def _logged(
+    log: Callable[[str], None], scenario: str, name: str, metrics: dict[str, float]
+) -> dict[str, float]:
+    log(f"{scenario} {name}: {metrics}")
+    if metrics["time_outs"] or not metrics["scored_robot_steps"]:
+        log(
+            f"WARNING: {scenario} {name}: {metrics['time_outs']} time-outs and "
+            f"{metrics['scored_robot_steps']:.0f} scored robot-steps in the window"
+        )
+    return metrics

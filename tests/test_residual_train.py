@@ -337,6 +337,10 @@ def test_the_comparison_command_names_what_a_run_lacks(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["residual-eval", str(run), "--residual-gain", "0"])
     assert "must be a finite number in (0, 1]" in capsys.readouterr().err
+    for gains, why in (("1,1.5", "must be a finite number in (0, 1]"), ("0.5,0.5", "names a value twice")):
+        with pytest.raises(SystemExit):
+            main(["residual-eval", str(run), "--residual-gain", gains])
+        assert why in capsys.readouterr().err
 
 
 def test_the_comparison_runs_an_exported_policy_as_onnxruntime_does():
@@ -399,3 +403,21 @@ def test_the_heldout_comparison_of_zero_actions_is_the_base_exactly(env):
     flat = out["flat"]["base"]
     assert flat["survival"] == 1.0 and flat["scored_robot_steps"] == env.num_envs * steps
     assert not any("WARNING" in line for line in lines)
+
+
+def test_comparisons_at_several_gains_share_the_base_and_equal_single_ones(env):
+    """`residual_compare.compare_gains` runs the base once per scenario: each gain's comparison
+    equals `compare` at that gain alone (the same robots, the same metrics bit for bit), and a
+    constant action of 0.5 applied at gains 1 and 0.5 gives two different walks."""
+    from hexapod_mjx.eval import residual_compare
+
+    def actor(obs):
+        return torch.full((env.num_envs, env.num_actions), 0.5)
+
+    both = residual_compare.compare_gains(env, actor, (1.0, 0.5), seconds=1.2)
+    assert [row["residual_gain"] for row in both] == [1.0, 0.5]
+    for row in both:
+        alone = residual_compare.compare(env, actor, seconds=1.2, residual_gain=row["residual_gain"])
+        assert alone == row
+    assert both[0]["flat"]["base"] == both[1]["flat"]["base"]
+    assert both[0]["flat"]["residual"] != both[1]["flat"]["residual"]

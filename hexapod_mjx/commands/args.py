@@ -74,6 +74,14 @@ def unit_fraction_arg(text: str) -> float:
     return _float_arg(text, lambda v: 0 < v <= 1, "in (0, 1]")
 
 
+def unit_fractions_arg(text: str) -> tuple[float, ...]:
+    """Parses a comma-separated list of finite numbers in (0, 1], each once."""
+    values = tuple(unit_fraction_arg(part) for part in text.split(","))
+    if len(set(values)) != len(values):
+        raise argparse.ArgumentTypeError(f"{text!r} names a value twice")
+    return values
+
+
 def probability_arg(text: str) -> float:
     """Parses a finite number in [0, 1) (a probability short of certainty)."""
     return _float_arg(text, lambda v: 0 <= v < 1, "in [0, 1)")

@@ -3,7 +3,10 @@
 exported policy, at a residual gain and on a reset stream of one's choice, writing into neither.
 
     hexapod residual-eval RUN_DIR [--residual-gain G] [--seed S] [--seconds S] [--json FILE]
-    hexapod residual-eval --policy POLICY.json [--robots N] [--residual-gain G] [--seed S]
+    hexapod residual-eval --policy POLICY.json [--robots N] [--residual-gain G[,G...]] [--seed S]
+
+With several gains the JSON's ``heldout`` is a list, one comparison per gain (the base's rollouts
+shared); with one, that comparison.
 
 Both take ``--engine`` (default: C MuJoCo on a CPU, as ``hexapod train``).
 
@@ -25,7 +28,7 @@ from hexapod_mjx.commands.args import (
     positive_float_arg,
     positive_int_arg,
     refuse,
-    unit_fraction_arg,
+    unit_fractions_arg,
     write_json_result,
 )
 
@@ -37,10 +40,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     source.add_argument("--policy", type=Path, metavar="JSON", help="an exported policy.json")
     parser.add_argument(
         "--residual-gain",
-        type=unit_fraction_arg,
+        type=unit_fractions_arg,
         default=None,
-        metavar="G",
-        help="share of the residual applied (default: 1 for a run, the policy's own with --policy)",
+        metavar="G[,G...]",
+        help="share of the residual applied (default: 1 for a run, the policy's own with --policy); "
+        "several, comma-separated: one comparison per gain on the same robots, the base run once",
     )
     parser.add_argument(
         "--seed",
@@ -75,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
 def _command_results(args: Any) -> dict[str, Any] | int:
     """The comparison `run` asked for, or the exit status 2 of a refused input (said on stderr)."""
     from hexapod_mjx.envs.rsl_rl_env import RslRlVecEnv
-    from hexapod_mjx.eval.residual_compare import HELDOUT_SEED, compare, exported_actor
+    from hexapod_mjx.eval.residual_compare import HELDOUT_SEED, compare_gains, exported_actor
     from hexapod_mjx.sim import resolve_engine
     from hexapod_mjx.training import residual_train
 
@@ -101,7 +105,7 @@ def _command_results(args: Any) -> dict[str, Any] | int:
         except (ValueError, KeyError) as e:
             print(f"hexapod residual-eval: {args.policy}: {e}", file=sys.stderr)
             return 2
-        gain = policy.scales.gain if args.residual_gain is None else args.residual_gain
+        gains = (policy.scales.gain,) if args.residual_gain is None else args.residual_gain
         robots = args.robots or int(doc.get("training", {}).get("config", {}).get("num_envs", 256))
         described = {"policy": str(args.policy), "robots": robots}
         env = RslRlVecEnv(
@@ -121,21 +125,17 @@ def _command_results(args: Any) -> dict[str, Any] | int:
         except ValueError as e:
             print(f"hexapod residual-eval: {e}", file=sys.stderr)
             return 2
-        gain = 1.0 if args.residual_gain is None else args.residual_gain
+        gains = (1.0,) if args.residual_gain is None else args.residual_gain
         trainer = residual_train.Trainer(cfg, run_dir, base=base)
         trainer.restore()  # reads the run only: rsl-rl opens its TensorBoard writer in learn()
         env = residual_train.comparison_env(dataclasses.replace(cfg, engine=args.engine), trainer.base)
         actor = trainer.runner.alg.actor.eval()
         described = {"run_dir": str(run_dir), "iterations": trainer.iteration}
+    heldout = compare_gains(
+        env, actor, gains, args.seconds, args.seed, log=lambda s: print(f"[eval] {s}", file=sys.stderr)
+    )
     return {
         **described,
         "seed": args.seed,
-        "heldout": compare(
-            env,
-            actor,
-            args.seconds,
-            args.seed,
-            log=lambda s: print(f"[eval] {s}", file=sys.stderr),
-            residual_gain=gain,
-        ),
+        "heldout": heldout[0] if len(heldout) == 1 else heldout,
     }
