@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from hexapod_mjx.controllers import residual
+from hexapod_mjx.envs.randomize import RandomizationParams
 from hexapod_mjx.envs.task import RewardScales, TaskParams
 from hexapod_mjx.params import Validated, param
 from hexapod_mjx.sim import engine_param
@@ -93,12 +94,13 @@ class TrainConfig(Validated):
         "-1.0 (-3.2) against +0.8 level, so a fall would pay (docs/TRAINING.md, run 5)",
     )
     sloped_fraction: float = param(
-        0.5,
+        RandomizationParams().sloped_fraction,
         unit="-",
         lo=0.0,
         hi=1.0,
         source="chosen",
-        why="the share of resets on a slope (the rest level: the goals are judged on level floors)",
+        why="the share of resets that draw a slope from `slope`, the rest level "
+        "(`RandomizationParams.sloped_fraction`, whose default is this one)",
     )
     current_scale: float = param(
         residual.DEFAULT_SCALES.current,

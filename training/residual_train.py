@@ -468,7 +468,7 @@ def stored_config(run_dir: str | Path) -> TrainConfig:
     config = {
         "engine": "mjx",
         "slope": (0.0, 0.0),
-        "sloped_fraction": 0.5,
+        "sloped_fraction": 1.0,
         **json.loads(meta_path.read_text())["config"],
     }
     missing = sorted({f.name for f in dataclasses.fields(TrainConfig)} - set(config))
