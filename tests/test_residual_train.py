@@ -314,11 +314,38 @@ def test_a_run_of_an_older_version_is_not_resumed_on_todays_defaults(tmp_path, c
     (tmp_path / "new").mkdir()
     (tmp_path / "new" / residual_train.META).write_text(json.dumps({"config": to_dict(current)}))
     assert residual_train.stored_config(tmp_path / "new") == current
-    before_slopes = {
-        k: v for k, v in to_dict(current).items() if k not in ("slope", "sloped_fraction")
-    }  # trained on level floors
+    before_slopes = {  # trained on the level plane
+        k: v for k, v in to_dict(current).items() if k not in ("slope", "sloped_fraction", "terrain")
+    }
     (tmp_path / "new" / residual_train.META).write_text(json.dumps({"config": before_slopes}))
     assert residual_train.stored_config(tmp_path / "new") == dataclasses.replace(current, slope=(0.0, 0.0))
+
+
+def test_the_training_floor_and_slopes_reach_the_env_and_the_comparison_stays_level():
+    """`TrainConfig.terrain` builds the batch on that floor (a height field in the model),
+    `slope` reaches the randomization, and `comparison_env` steps the same task on the level
+    plane."""
+    import mujoco
+
+    from hexapod_mjx.params import TerrainParams
+
+    cfg = dataclasses.replace(
+        CFG, terrain=TerrainParams(kind="heightfield", roughness=0.05), slope=(0.0, 8.0), sloped_fraction=0.5
+    )
+    rough = residual_train.make_env(cfg, num_envs=2)
+    level = residual_train.comparison_env(cfg, config.default_controller())
+
+    def floor_type(vec_env):
+        m = vec_env.env.sim.mj_model
+        return m.geom_type[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")]
+
+    assert [floor_type(rough), floor_type(level)] == [
+        mujoco.mjtGeom.mjGEOM_HFIELD,
+        mujoco.mjtGeom.mjGEOM_PLANE,
+    ]
+    assert rough.env.ctrl.robot.terrain.roughness == 0.05
+    assert (rough.env.randomization.slope, rough.env.randomization.sloped_fraction) == ((0.0, 8.0), 0.5)
+    assert level.env.randomization.slope == (0.0, 0.0) and level.num_envs == cfg.num_envs
 
 
 def test_the_comparison_command_names_what_a_run_lacks(tmp_path, capsys):

@@ -17,7 +17,7 @@ from typing import Any
 from hexapod_mjx.controllers import residual
 from hexapod_mjx.envs.randomize import RandomizationParams
 from hexapod_mjx.envs.task import RewardScales, TaskParams
-from hexapod_mjx.params import Validated, param
+from hexapod_mjx.params import TerrainParams, Validated, param
 from hexapod_mjx.sim import engine_param
 
 
@@ -102,6 +102,10 @@ class TrainConfig(Validated):
         why="the share of resets that draw a slope from `slope`, the rest level "
         "(`RandomizationParams.sloped_fraction`, whose default is this one)",
     )
+    # The training floor (`params.TerrainParams`, e.g. ``--set terrain.kind=heightfield --set
+    # terrain.roughness=0.05``): every robot of the batch on it, reset on its level start patch
+    # (0.5 m radius); flat by default. The held-out comparison is always on the plane.
+    terrain: TerrainParams = dataclasses.field(default_factory=TerrainParams)
     current_scale: float = param(
         residual.DEFAULT_SCALES.current,
         unit="A",

@@ -51,7 +51,7 @@ from hexapod_mjx.envs.hexapod_env import HexapodEnv
 from hexapod_mjx.envs.randomize import RandomizationParams
 from hexapod_mjx.envs.rsl_rl_env import RslRlVecEnv
 from hexapod_mjx.envs.task import TaskParams
-from hexapod_mjx.params import from_dict, to_dict
+from hexapod_mjx.params import TerrainParams, from_dict, to_dict
 from hexapod_mjx.sim import resolve_engine
 from hexapod_mjx.training.residual_config import TrainConfig, rsl_rl_config
 from hexapod_mjx.training.tune import run_metadata
@@ -101,7 +101,11 @@ def make_env(
     base = controller or controller_config.default_controller()
     ranges = RandomizationParams(slope=cfg.slope, sloped_fraction=cfg.sloped_fraction)
     env = HexapodEnv(
-        task_params(cfg), ctrl=base.controller, randomization=ranges, engine=resolve_engine(cfg.engine)
+        task_params(cfg),
+        ctrl=base.controller,
+        randomization=ranges,
+        terrain=None if cfg.terrain.kind == "flat" else cfg.terrain,
+        engine=resolve_engine(cfg.engine),
     )
     if num_envs is not None:
         return RslRlVecEnv(env, num_envs=num_envs, seed=cfg.seed)
@@ -110,9 +114,10 @@ def make_env(
 
 def comparison_env(cfg: TrainConfig, controller: controller_config.ControllerFile) -> RslRlVecEnv:
     """The held-out comparison's batch (`eval.residual_compare`): the run's task over
-    `controller`, ``num_envs`` robots in one process, on level floors (``slope`` (0, 0)), so a
-    run's figures compare with those of runs trained without slopes."""
-    return make_env(dataclasses.replace(cfg, slope=(0.0, 0.0)), controller, num_envs=cfg.num_envs)
+    `controller`, ``num_envs`` robots in one process, on the level plane (``slope`` (0, 0), flat
+    ``terrain``), so a run's figures compare with those of runs trained without slopes or terrain."""
+    level = dataclasses.replace(cfg, slope=(0.0, 0.0), terrain=TerrainParams())
+    return make_env(level, controller, num_envs=cfg.num_envs)
 
 
 def _distributed() -> bool:
@@ -464,11 +469,12 @@ def stored_config(run_dir: str | Path) -> TrainConfig:
     """
     meta_path = Path(run_dir) / META
     # a run from before the engine setting stepped MJX: it resumes on MJX
-    # and one from before slopes trained on level floors
+    # and one from before slopes and terrain trained on the level plane
     config = {
         "engine": "mjx",
         "slope": (0.0, 0.0),
         "sloped_fraction": 1.0,
+        "terrain": to_dict(TerrainParams()),
         **json.loads(meta_path.read_text())["config"],
     }
     missing = sorted({f.name for f in dataclasses.fields(TrainConfig)} - set(config))
