@@ -17,6 +17,7 @@ import torch
 from tensordict import TensorDict
 
 from hexapod_mjx.controllers import config
+from hexapod_mjx.envs.randomize import RandomizationParams
 from hexapod_mjx.runtime import bundle
 from hexapod_mjx.training import residual_export, residual_train
 from hexapod_mjx.training.residual_config import TrainConfig
@@ -97,13 +98,25 @@ def test_run_stops_at_max_iterations_checkpoints_and_refuses_to_overwrite(env, t
     with pytest.raises(FileExistsError, match="resume"):
         residual_train.run(cfg, tmp_path, env=env)
     longer = dataclasses.replace(cfg, max_iterations=4)
-    assert residual_train.run(longer, tmp_path, resume=True, env=env).iteration == 4
+    trained = residual_train.run(longer, tmp_path, resume=True, env=env)
+    assert trained.iteration == 4
     # the run keeps its base controller itself, not only the name of a file that may change
-    stored = residual_train.stored_base(tmp_path)
-    assert config.controller_document(*stored) == config.controller_document(*config.default_controller())
+    stored = residual_train.stored_run(tmp_path)
+    assert stored.config == cfg and stored.base is not None
+    assert config.controller_document(*stored.base) == config.controller_document(
+        *config.default_controller()
+    )
+    # the comparison's actor, loaded from the checkpoint over another batch, is the run's actor
+    actor, iteration = residual_train.restore_actor(tmp_path, stored.config, env)
+    obs = env.get_observations()
+    with torch.no_grad():
+        head = [m for m in actor.mlp if isinstance(m, torch.nn.Linear)][-1]
+        assert iteration == 4 and torch.count_nonzero(head.weight) > 0  # trained, not the zero start
+        assert torch.count_nonzero(actor(obs)) > 0
+        assert torch.equal(actor(obs), trained.runner.alg.actor.eval()(obs))
     del meta["base_controller_document"]
     (tmp_path / residual_train.META).write_text(json.dumps(meta))
-    assert residual_train.stored_base(tmp_path) is None  # an older run: today's file, with a warning
+    assert residual_train.stored_run(tmp_path).base is None  # an older run: today's file, with a warning
     assert "names its base only as 'checkpoints/tuned_gait.json'" in capsys.readouterr().err
 
 
@@ -243,10 +256,18 @@ def test_command_line_overrides_reach_the_config_and_name_bad_fields():
     got = config(
         "--reward", "electrical_power=-0.05", "--set", "rewards.alive=0.8", "--set", "entropy_coef=0",
         "--set", "actor_hidden=[64,32]", "--set", "activation=relu", "--num-envs", "64",
+        "--set", "randomization.slope=[0,10]", "--set", "randomization.friction=[0.3,1.0]",
     )  # fmt: skip
     rewards = dataclasses.replace(default.rewards, electrical_power=-0.05, alive=0.8)
+    ranges = dataclasses.replace(default.randomization, slope=(0.0, 10.0), friction=(0.3, 1.0))
     assert got == dataclasses.replace(
-        default, rewards=rewards, entropy_coef=0.0, actor_hidden=(64, 32), activation="relu", num_envs=64
+        default,
+        rewards=rewards,
+        entropy_coef=0.0,
+        actor_hidden=(64, 32),
+        activation="relu",
+        num_envs=64,
+        randomization=ranges,
     )
     for argv, message in (
         (("--reward", "power=-1"), r"TrainConfig.rewards: unknown field\(s\) power; allowed: tracking_v"),
@@ -254,6 +275,10 @@ def test_command_line_overrides_reach_the_config_and_name_bad_fields():
         (("--set", "num_envs=1.5"), "TrainConfig.num_envs = 1.5; expected an integer"),
         (("--set", "num_mini_batches=5"), "TrainConfig.num_mini_batches"),  # 256 x 24 not divisible
         (("--set", "activation=gelu"), "TrainConfig.activation"),
+        (
+            ("--set", "randomization.slope=[0,40]"),
+            r"RandomizationParams.slope = \(0.0, 40.0\) deg; allowed range: >= 0 and <= 30",
+        ),
         (("--reward", "alive"), "'rewards.alive': expected FIELD=VALUE"),
         (("--reward", "alive=NaN"), "'rewards.alive=NaN': VALUE must be finite"),
         (("--reward", "alive=x"), "TrainConfig.rewards.alive = 'x'; expected a number"),
@@ -293,7 +318,7 @@ def test_the_heldout_comparison_applies_the_actor_as_the_runtime_does():
 
 def test_a_run_of_an_older_version_is_not_resumed_on_todays_defaults(tmp_path, capsys):
     """Run 1's meta.json predates ``rewards``, ``current_scale``... : resuming it would fill them
-    with today's defaults, so `stored_config` refuses, naming them, and ``hexapod train --resume``
+    with today's defaults, so `stored_run` refuses, naming them, and ``hexapod train --resume``
     exits with status 2 before building anything. A complete stored config comes back equal."""
     from hexapod_mjx.cli import main
     from hexapod_mjx.params import to_dict
@@ -305,32 +330,41 @@ def test_a_run_of_an_older_version_is_not_resumed_on_todays_defaults(tmp_path, c
     (tmp_path / "old" / residual_train.META).write_text(json.dumps(shipped))
     missing = "has no current_scale, curriculum_window, rewards, unpushed_fraction"
     with pytest.raises(ValueError, match=missing):
-        residual_train.stored_config(tmp_path / "old")
+        residual_train.stored_run(tmp_path / "old")
     assert main(["train", "--resume", str(tmp_path / "old"), "--jax-cache", ""]) == 2
     assert "resuming would train on today's defaults" in capsys.readouterr().err
     assert main(["train", "--resume", str(tmp_path / "nowhere"), "--jax-cache", ""]) == 2
     assert f"--resume {tmp_path / 'nowhere'}: " in capsys.readouterr().err
-    current = dataclasses.replace(CFG, entropy_coef=0.0, slope=(1.0, 5.0))
+    sloped = RandomizationParams(slope=(1.0, 5.0), sloped_fraction=0.5)
+    current = dataclasses.replace(CFG, entropy_coef=0.0, randomization=sloped)
     (tmp_path / "new").mkdir()
     (tmp_path / "new" / residual_train.META).write_text(json.dumps({"config": to_dict(current)}))
-    assert residual_train.stored_config(tmp_path / "new") == current
+    assert residual_train.stored_run(tmp_path / "new").config == current
     before_slopes = {  # trained on the level plane
-        k: v for k, v in to_dict(current).items() if k not in ("slope", "sloped_fraction", "terrain")
+        k: v for k, v in to_dict(current).items() if k not in ("randomization", "terrain")
     }
     (tmp_path / "new" / residual_train.META).write_text(json.dumps({"config": before_slopes}))
-    assert residual_train.stored_config(tmp_path / "new") == dataclasses.replace(current, slope=(0.0, 0.0))
+    level = dataclasses.replace(current, randomization=RandomizationParams())
+    assert residual_train.stored_run(tmp_path / "new").config == level
+    # runs of 2026-12-24 held the two slope settings beside the config's others
+    (tmp_path / "new" / residual_train.META).write_text(
+        json.dumps({"config": {**before_slopes, "slope": [1.0, 5.0], "sloped_fraction": 0.5}})
+    )
+    assert residual_train.stored_run(tmp_path / "new").config == current
 
 
 def test_the_training_floor_and_slopes_reach_the_env_and_the_comparison_stays_level():
     """`TrainConfig.terrain` builds the batch on that floor (a height field in the model),
-    `slope` reaches the randomization, and `comparison_env` steps the same task on the level
-    plane."""
+    `randomization` (slopes here) reaches the env, and `comparison_env` steps the same task with
+    the same ranges on the level plane."""
     import mujoco
 
     from hexapod_mjx.params import TerrainParams
 
     cfg = dataclasses.replace(
-        CFG, terrain=TerrainParams(kind="heightfield", roughness=0.05), slope=(0.0, 8.0), sloped_fraction=0.5
+        CFG,
+        terrain=TerrainParams(kind="heightfield", roughness=0.05),
+        randomization=RandomizationParams(slope=(0.0, 8.0), sloped_fraction=0.5),
     )
     rough = residual_train.make_env(cfg, num_envs=2)
     level = residual_train.comparison_env(cfg, config.default_controller())
@@ -345,7 +379,8 @@ def test_the_training_floor_and_slopes_reach_the_env_and_the_comparison_stays_le
     ]
     assert rough.env.ctrl.robot.terrain.roughness == 0.05
     assert (rough.env.randomization.slope, rough.env.randomization.sloped_fraction) == ((0.0, 8.0), 0.5)
-    assert level.env.randomization.slope == (0.0, 0.0) and level.num_envs == cfg.num_envs
+    assert level.env.randomization == dataclasses.replace(cfg.randomization, slope=(0.0, 0.0))
+    assert level.num_envs == cfg.num_envs
 
 
 def test_the_comparison_command_names_what_a_run_lacks(tmp_path, capsys):

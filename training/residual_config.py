@@ -82,26 +82,13 @@ class TrainConfig(Validated):
         source="chosen",
         why="robots never pushed (the first of the batch): flat walking keeps its share of the reward",
     )
-    slope: tuple[float, float] = param(
-        (0.0, 0.0),
-        unit="deg",
-        lo=0.0,
-        hi=30.0,
-        source="issue",
-        why="floor incline range of the training robots, redrawn at every reset (uphill in a random "
-        "direction; `envs.randomize.RandomizationParams.slope`); the held-out comparison is level. "
-        "Level by default: on the default gait a 5 (10) deg slope makes the base's reward per step "
-        "-1.0 (-3.2) against +0.8 level, so a fall would pay (docs/TRAINING.md, run 5)",
-    )
-    sloped_fraction: float = param(
-        RandomizationParams().sloped_fraction,
-        unit="-",
-        lo=0.0,
-        hi=1.0,
-        source="chosen",
-        why="the share of resets that draw a slope from `slope`, the rest level "
-        "(`RandomizationParams.sloped_fraction`, whose default is this one)",
-    )
+    # The domain randomization redrawn at every reset (`envs.randomize.RandomizationParams`: friction,
+    # masses, CoM, springs, k_t, delay, sensor noise, slopes), e.g. ``--set
+    # randomization.slope=[0,10] --set randomization.sloped_fraction=0.5``. Its defaults, so level
+    # floors: on the default gait a 5 (10) deg slope makes the base's reward per step -1.0 (-3.2)
+    # against +0.8 level, so a fall would pay (docs/TRAINING.md, run 5). The held-out comparison
+    # keeps the ranges and is always level.
+    randomization: RandomizationParams = dataclasses.field(default_factory=RandomizationParams)
     # The training floor (`params.TerrainParams`, e.g. ``--set terrain.kind=heightfield --set
     # terrain.roughness=0.05``): every robot of the batch on it, reset on its level start patch
     # (0.5 m radius); flat by default. The held-out comparison is always on the plane.

@@ -39,7 +39,7 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -99,11 +99,10 @@ def make_env(
     several processes this process's share of it (`process_envs`, `process_seed`). `num_envs`:
     that many robots instead, seeded with ``cfg.seed`` (a benchmark's batch)."""
     base = controller or controller_config.default_controller()
-    ranges = RandomizationParams(slope=cfg.slope, sloped_fraction=cfg.sloped_fraction)
     env = HexapodEnv(
         task_params(cfg),
         ctrl=base.controller,
-        randomization=ranges,
+        randomization=cfg.randomization,
         terrain=None if cfg.terrain.kind == "flat" else cfg.terrain,
         engine=resolve_engine(cfg.engine),
     )
@@ -114,9 +113,12 @@ def make_env(
 
 def comparison_env(cfg: TrainConfig, controller: controller_config.ControllerFile) -> RslRlVecEnv:
     """The held-out comparison's batch (`eval.residual_compare`): the run's task over
-    `controller`, ``num_envs`` robots in one process, on the level plane (``slope`` (0, 0), flat
-    ``terrain``), so a run's figures compare with those of runs trained without slopes or terrain."""
-    level = dataclasses.replace(cfg, slope=(0.0, 0.0), terrain=TerrainParams())
+    `controller`, ``num_envs`` robots in one process, on the level plane (the randomization's
+    ``slope`` (0, 0), flat ``terrain``), so a run's figures compare with those of runs trained
+    without slopes or terrain."""
+    level = dataclasses.replace(
+        cfg, randomization=dataclasses.replace(cfg.randomization, slope=(0.0, 0.0)), terrain=TerrainParams()
+    )
     return make_env(level, controller, num_envs=cfg.num_envs)
 
 
@@ -460,53 +462,66 @@ def check_resume_processes(run_dir: str | Path, state: dict[str, Any] | None = N
         )
 
 
-def stored_config(run_dir: str | Path) -> TrainConfig:
-    """The `TrainConfig` a run in `run_dir` was started with (its meta.json).
+class StoredRun(NamedTuple):
+    """What a run directory's meta.json says the run was started with."""
+
+    config: TrainConfig  # its settings
+    base: controller_config.ControllerFile | None  # its base controller; None: a run from before
+    # meta.json held it, which names only ``checkpoints/tuned_gait.json`` (today's file)
+
+
+def stored_run(run_dir: str | Path) -> StoredRun:
+    """The config and the base controller a run in `run_dir` was started with (its meta.json).
+
+    A run from before meta.json kept its base controller names only today's file, which may not
+    be the one that run used: its base is None, and a warning on stderr says so.
 
     Raises:
-      ValueError: the stored config lacks a field (a run of an older version): resuming would
-        train on today's defaults for it, which that run did not use.
+      ValueError: the stored config lacks a field (a run of an older version: resuming would
+        train on today's defaults for it, which that run did not use), or the stored base is not
+        a valid controller document.
     """
     meta_path = Path(run_dir) / META
-    # a run from before the engine setting stepped MJX: it resumes on MJX
-    # and one from before slopes and terrain trained on the level plane
-    config = {
-        "engine": "mjx",
-        "slope": (0.0, 0.0),
-        "sloped_fraction": 1.0,
-        "terrain": to_dict(TerrainParams()),
-        **json.loads(meta_path.read_text())["config"],
-    }
+    meta = json.loads(meta_path.read_text())
+    # a run from before the engine setting stepped MJX: it resumes on MJX; one from before
+    # slopes and terrain trained on the level plane with `RandomizationParams`' other defaults;
+    # one of 2026-12-24 (638f392 to 8a01219) held the two slope settings beside the others
+    config = {"engine": "mjx", "terrain": to_dict(TerrainParams()), **meta["config"]}
+    if "randomization" not in config:
+        slopes = {k: config.pop(k) for k in ("slope", "sloped_fraction") if k in config}
+        config["randomization"] = {**to_dict(RandomizationParams()), **slopes}
     missing = sorted({f.name for f in dataclasses.fields(TrainConfig)} - set(config))
     if missing:
         raise ValueError(
             f"{meta_path}: the stored config has no {', '.join(missing)} (written before those "
             "settings existed); resuming would train on today's defaults for them"
         )
-    return from_dict(TrainConfig, config)
-
-
-def stored_base(run_dir: str | Path) -> controller_config.ControllerFile | None:
-    """The base controller a run in `run_dir` was trained on (its meta.json), or None for a run
-    from before meta.json held it, which names only ``checkpoints/tuned_gait.json`` (today's file,
-    which may not be the one that run used: a warning on stderr says so).
-
-    Raises:
-      ValueError: the stored base is not a valid controller document.
-    """
-    meta_path = Path(run_dir) / META
-    meta = json.loads(meta_path.read_text())
     if "base_controller_document" in meta:
-        return controller_config.parse_controller_document(
+        base = controller_config.parse_controller_document(
             meta["base_controller_document"], f"{meta_path}: base_controller_document"
         )
-    print(
-        f"WARNING: {meta_path} names its base only as {meta.get('base_controller')!r}; using today's "
-        "file (the default gait changed on 2026-12-24: runs before it used "
-        "checkpoints/tune-cmaes-s0/tuned_gait.json)",
-        file=sys.stderr,
-    )
-    return None
+    else:
+        base = None
+        print(
+            f"WARNING: {meta_path} names its base only as {meta.get('base_controller')!r}; using "
+            "today's file (the default gait changed on 2026-12-24: runs before it used "
+            "checkpoints/tune-cmaes-s0/tuned_gait.json)",
+            file=sys.stderr,
+        )
+    return StoredRun(from_dict(TrainConfig, config), base)
+
+
+def restore_actor(run_dir: str | Path, cfg: TrainConfig, env: Any) -> tuple[torch.nn.Module, int]:
+    """The actor of the latest checkpoint of the run in `run_dir` (in eval mode) and its
+    iteration. It is built over `env`, any batch with the run's observations and actions (the
+    held-out comparison's, `comparison_env`), so no training batch is built and a run of any
+    process count loads in one process; `cfg` is the run's config (`stored_run`)."""
+    run_dir = Path(run_dir)
+    iteration = int(torch.load(run_dir / STATE, weights_only=False)["iteration"])
+    with _quiet():
+        runner = ProcessGroupRunner(env, rsl_rl_config(cfg), log_dir=None, device="cpu")
+    runner.load(str(run_dir / f"model_{iteration}.pt"))
+    return runner.alg.actor.eval(), iteration
 
 
 def run(
@@ -527,8 +542,9 @@ def run(
     """
     run_dir = Path(run_dir)
     meta_path = run_dir / META
+    base = None
     if resume:
-        stored = stored_config(run_dir)
+        stored, base = stored_run(run_dir)
         cfg = dataclasses.replace(
             stored, budget_minutes=cfg.budget_minutes, max_iterations=cfg.max_iterations
         )
@@ -537,7 +553,7 @@ def run(
             f"{run_dir} already holds a training run ({META}); resume it with --resume or choose "
             "another --run-dir"
         )
-    trainer = Trainer(cfg, run_dir, env, base=stored_base(run_dir) if resume else None)
+    trainer = Trainer(cfg, run_dir, env, base=base)
     if resume:
         trainer.restore()
     elif scaleout.is_main():

@@ -78,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _command_results(args: Any) -> dict[str, Any] | int:
     """The comparison `run` asked for, or the exit status 2 of a refused input (said on stderr)."""
+    from hexapod_mjx.controllers.config import default_controller
     from hexapod_mjx.envs.rsl_rl_env import RslRlVecEnv
     from hexapod_mjx.eval.residual_compare import HELDOUT_SEED, compare_gains, exported_actor
     from hexapod_mjx.sim import resolve_engine
@@ -120,17 +121,16 @@ def _command_results(args: Any) -> dict[str, Any] | int:
             print(f"hexapod residual-eval: {run_dir} has no {', '.join(missing)}", file=sys.stderr)
             return 2
         try:
-            cfg = residual_train.stored_config(run_dir)
-            base = residual_train.stored_base(run_dir)
+            cfg, base = residual_train.stored_run(run_dir)
         except ValueError as e:
             print(f"hexapod residual-eval: {e}", file=sys.stderr)
             return 2
         gains = (1.0,) if args.residual_gain is None else args.residual_gain
-        trainer = residual_train.Trainer(cfg, run_dir, base=base)
-        trainer.restore()  # reads the run only: rsl-rl opens its TensorBoard writer in learn()
-        env = residual_train.comparison_env(dataclasses.replace(cfg, engine=args.engine), trainer.base)
-        actor = trainer.runner.alg.actor.eval()
-        described = {"run_dir": str(run_dir), "iterations": trainer.iteration}
+        env = residual_train.comparison_env(
+            dataclasses.replace(cfg, engine=args.engine), base or default_controller()
+        )
+        actor, iterations = residual_train.restore_actor(run_dir, cfg, env)
+        described = {"run_dir": str(run_dir), "iterations": iterations}
     heldout = compare_gains(
         env, actor, gains, args.seconds, args.seed, log=lambda s: print(f"[eval] {s}", file=sys.stderr)
     )

@@ -161,7 +161,7 @@ def run(args: argparse.Namespace) -> int:
 
         if args.resume:
             try:
-                residual_train.stored_config(run_dir)
+                residual_train.stored_run(run_dir)
                 residual_train.check_resume_processes(run_dir)
             except (OSError, ValueError) as e:  # no run there, or one this version cannot resume
                 return refuse("train", f"--resume {run_dir}: {e}")
