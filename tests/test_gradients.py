@@ -149,6 +149,7 @@ def ground():
     """jax.grad of `training.objective.Objective.mean_loss` (the `hexapod tune --method grad`
     objective: speed, tracking, CoT, tilt) over 0.12 s of two robots walking on the ground from
     the thesis defaults, and central differences of the same function in u."""
+    from hexapod_mjx.benchmarks.gradient import gradient_cost
     from hexapod_mjx.training.objective import Objective, RolloutConfig, initial_states
     from hexapod_mjx.training.tunable import TuningSpace
 
@@ -161,22 +162,18 @@ def ground():
     starts = initial_states(sim, jax.random.PRNGKey(3), 2, randomize=False)
     u0 = space.to_unconstrained(space.initial_values())
 
-    def value(u):
-        return objective.mean_loss(u, starts, truncate=True)[0]
-
-    start = time.perf_counter()
-    value_and_grad = jax.jit(jax.value_and_grad(value))
-    grad = np.asarray(value_and_grad(u0)[1])
-    grad_s = time.perf_counter() - start
+    # the benchmark's programs (`hexapod bench`'s grad_* keys): one compile serves both
+    cost, value_and_grad = gradient_cost(objective, u0, starts, cold=False)
+    grad = np.asarray(value_and_grad(u0, starts)[1])
     index = [space.labels().index(n) for n in GROUND_CHECKED]
     eye = np.eye(len(u0))[index]
     points = jnp.concatenate([u0 + GROUND_FD_STEP * eye, u0 - GROUND_FD_STEP * eye])
-    values = np.array([float(value_and_grad(point)[0]) for point in points])  # no second compilation
+    values = np.array([float(value_and_grad(point, starts)[0]) for point in points])  # compiled once
     fd = (values[: len(index)] - values[len(index) :]) / (2 * GROUND_FD_STEP)
-    print(f"ground: grad compile+run {grad_s:.0f} s")
+    print(f"ground: {cost}")
     for name, g, f in zip(GROUND_CHECKED, grad[index], fd, strict=True):
         print(f"  dJ/d{name}: grad {g:.9g}, central difference {f:.9g}, rel. diff {f / g - 1:.2e}")
-    return grad, grad[index], fd
+    return grad, grad[index], fd, cost
 
 
 def test_tuning_objective_gradient_on_the_ground_matches_finite_differences(ground):
@@ -185,6 +182,25 @@ def test_tuning_objective_gradient_on_the_ground_matches_finite_differences(grou
     4e-7 to 2e-4 relative). Excluded: duty_factor at the thesis's 0.5 sits on the kink of the
     cycle time's lower bound max(0.5 s, 0.25 s / (1 - beta)); standing_height differs by ~25 %
     (left open; see the issue notes)."""
-    grad, checked, fd = ground
+    grad, checked, fd, _ = ground
     assert np.all(np.isfinite(grad)) and np.all(checked != 0)
     np.testing.assert_allclose(checked, fd, rtol=1e-3)
+
+
+def test_the_gradient_benchmark_times_the_same_rollout_forward_and_backward(ground):
+    """`benchmarks.gradient.gradient_cost` (``hexapod bench``'s grad_* keys) on the fixture's
+    objective: both programs of 2 robots x one 0.12 s window, finite positive figures, the ratio
+    the quotient of the two throughputs and below 1 (forward+backward contains the forward), and
+    the backward program holding more memory than the forward (the carries it keeps)."""
+    *_, cost = ground
+    ticks = round(0.12 / HexapodParams().sim.ctrl_dt)
+    assert (cost["grad_robots"], cost["grad_ticks"], cost["grad_window_ticks"]) == (2, ticks, ticks)
+    for name in ("grad_forward", "grad"):
+        for key in ("compile_s", "first_call_s", "env_steps_per_s", "memory_mb"):
+            value = cost[f"{name}_{key}"]
+            assert np.isfinite(value) and value > 0, (name, key, value)
+    assert cost["grad_to_forward_ratio"] == pytest.approx(
+        cost["grad_env_steps_per_s"] / cost["grad_forward_env_steps_per_s"], rel=1e-3
+    )
+    assert cost["grad_to_forward_ratio"] < 1.0
+    assert cost["grad_memory_mb"] > cost["grad_forward_memory_mb"]

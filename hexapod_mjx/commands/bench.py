@@ -2,7 +2,12 @@
 (`hexapod_mjx.benchmarks.physics`).
 
     hexapod bench [--json FILE] [--batch-sizes 1,64,256,1024] [--seconds S] [--solver newton|cg]
+                  [--grad-robots N] [--grad-seconds S | --no-grad]
     hexapod --processes 2 bench    (the scaling rows: 1 process and 2, side by side)
+
+After the physics, the cost of a gradient of the gait-tuning objective
+(`hexapod_mjx.benchmarks.gradient`: the ``grad_*`` keys, forward and forward+backward side by
+side, cold compiles) on process 0.
 """
 
 from __future__ import annotations
@@ -13,7 +18,13 @@ import sys
 from typing import Any
 
 from hexapod_mjx import scaleout
-from hexapod_mjx.commands.args import batch_sizes_arg, positive_float_arg, write_json_result
+from hexapod_mjx.commands.args import (
+    batch_sizes_arg,
+    positive_float_arg,
+    positive_int_arg,
+    refuse,
+    write_json_result,
+)
 from hexapod_mjx.params import HexapodParams
 
 # Shown in --help; bench.py imports jax, so the parser does not import it (a test keeps these equal).
@@ -38,6 +49,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"timing window of each measurement in seconds (default: {BENCH_DEFAULT_SECONDS:g})",
     )
     parser.add_argument(
+        "--grad-robots",
+        type=positive_int_arg,
+        default=None,
+        metavar="N",
+        help="robots of the gradient benchmark (default: hexapod tune's grad_seeds, 16)",
+    )
+    parser.add_argument(
+        "--grad-seconds",
+        type=positive_float_arg,
+        default=None,
+        metavar="S",
+        help="rollout length of the gradient benchmark, longer than its 1 s settle "
+        "(default: hexapod tune's, 4 s)",
+    )
+    parser.add_argument(
+        "--no-grad", action="store_true", help="skip the gradient benchmark (its cold compiles take minutes)"
+    )
+    parser.add_argument(
         "--solver",
         choices=("newton", "cg"),
         default=None,
@@ -54,16 +83,30 @@ def run(args: argparse.Namespace) -> int:
         options["batch_sizes"] = args.batch_sizes
     if args.seconds is not None:
         options["seconds"] = args.seconds
+    if args.grad_seconds is not None:
+        import dataclasses
+
+        from hexapod_mjx.training.objective import RolloutConfig
+
+        try:  # its bounds, checked before the minutes of physics benchmarks
+            dataclasses.replace(RolloutConfig(), seconds=args.grad_seconds)
+        except ValueError as e:
+            return refuse("bench", f"--grad-seconds: {e}")
+    if args.no_grad and (args.grad_seconds is not None or args.grad_robots is not None):
+        return refuse("bench", "--no-grad goes without --grad-robots and --grad-seconds")
     # stdout carries only the JSON: whatever the imports print (mujoco.mjx reports a missing
     # `warp` there) and the progress lines go to stderr.
     with contextlib.redirect_stdout(sys.stderr):
-        from hexapod_mjx.benchmarks.physics import run_benchmark
+        from hexapod_mjx.benchmarks import gradient, physics
 
-        results = run_benchmark(
-            params=params,
-            log=lambda msg: print(f"[bench] {msg}", file=sys.stderr, flush=True),
-            **options,
-        )
+        def say(msg: str) -> None:
+            print(f"[bench] {msg}", file=sys.stderr, flush=True)
+
+        results = physics.run_benchmark(params=params, log=say, **options)
+        if scaleout.is_main() and not args.no_grad:
+            results |= gradient.run_gradient_benchmark(
+                args.grad_robots, args.grad_seconds, options.get("seconds", physics.DEFAULT_SECONDS), log=say
+            )
     if scaleout.is_main():  # the run's other processes return no results
         write_json_result(results, args.json)
     return 0

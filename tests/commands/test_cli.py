@@ -173,17 +173,30 @@ def test_bench_prints_and_writes_the_results(monkeypatch, tmp_path, capsys):
         print("Failed to import warp")  # what mujoco.mjx prints on import: must not reach stdout
         return {"native_steps_per_s": 1.5, "mjx_steps_per_s_by_batch": {"2": 3.0}}
 
+    def fake_gradient(robots, seconds, timing_seconds, log):
+        calls.append((robots, seconds, timing_seconds))
+        return {"grad_compile_s": 7.0, "grad_to_forward_ratio": 0.25}
+
+    from hexapod_mjx.benchmarks import gradient
+
     monkeypatch.setattr(bench, "run_benchmark", fake_run_benchmark)
+    monkeypatch.setattr(gradient, "run_gradient_benchmark", fake_gradient)
     path = tmp_path / "bench.json"
     argv = ["bench", "--json", str(path), "--batch-sizes", "2,3", "--seconds", "0.25", "--solver", "cg"]
-    assert cli.main(argv) == 0
-    (kwargs,) = calls
+    assert cli.main(argv + ["--grad-robots", "4", "--grad-seconds", "1.5"]) == 0
+    kwargs, grad_args = calls
     assert kwargs["batch_sizes"] == (2, 3)
     assert kwargs["seconds"] == 0.25
     assert kwargs["params"].sim.solver == "cg"
+    assert grad_args == (4, 1.5, 0.25)  # the gradient timed over the benchmark's window too
     captured = capsys.readouterr()
-    assert json.loads(captured.out) == json.loads(path.read_text()) == fake_run_benchmark()
+    physics = {"native_steps_per_s": 1.5, "mjx_steps_per_s_by_batch": {"2": 3.0}}
+    assert json.loads(captured.out) == json.loads(path.read_text())
+    assert json.loads(captured.out) == {**physics, "grad_compile_s": 7.0, "grad_to_forward_ratio": 0.25}
     assert "warp" in captured.err
+    calls.clear()
+    assert cli.main([*argv, "--no-grad"]) == 0 and len(calls) == 1  # the physics alone
+    assert json.loads(capsys.readouterr().out) == physics
 
 
 def test_run_benchmark_rejects_bad_arguments():

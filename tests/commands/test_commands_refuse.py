@@ -35,6 +35,13 @@ CASES = [
     (["walk", "--gait", "wave"], "use them with --params thesis"),
     (["bench", "--batch-sizes", "0"], "batch sizes must be integers >= 1"),
     (["bench", "--seconds", "x"], "'x' is not a number"),
+    (
+        ["bench", "--grad-seconds", "0.5"],
+        "--grad-seconds: RolloutConfig.settle_seconds = 1.0 s; allowed: < seconds",
+    ),
+    (["bench", "--grad-seconds", "90"], "--grad-seconds: RolloutConfig.seconds = 90.0"),
+    (["bench", "--grad-robots", "0"], "must be an integer >= 1"),
+    (["bench", "--no-grad", "--grad-robots", "4"], "--no-grad goes without --grad-robots"),
     (["tune", "--budget-minutes", "0"], "must be a finite number > 0"),
     (["tune", "--resume", "{d}/missing"], "not a tuning checkpoint"),
     (["tune", "--method", "grad", "--engine", "mujoco"], "TuneConfig.engine = 'mujoco' has no gradients"),
