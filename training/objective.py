@@ -133,6 +133,12 @@ class RolloutConfig(Validated):
         True, unit="", choices=(False, True), source="chosen", why="randomized physics (envs.randomize)"
     )
 
+    def windows(self, dt: float) -> tuple[int, int]:
+        """(ticks per scan window, windows) at control period `dt`: the rollout steps whole
+        windows, ``seconds`` rounded up to the next one."""
+        window = max(1, int(round(self.window_seconds / dt)))
+        return window, -(-int(round(self.seconds / dt)) // window)
+
     def _check_relations(self) -> None:
         if self.settle_seconds >= self.seconds:
             raise ValueError(
@@ -191,9 +197,7 @@ def rollout_totals(
         duty_factor=jnp.asarray(ctrl.gait.duty_factor),
     )
     cstate = cast_floats(walking.init_walking(ctrl, jnp), dtype)  # whatever x64 promotes
-    window = max(1, int(round(config.window_seconds / dt)))
-    ticks = int(round(config.seconds / dt))
-    windows = -(-ticks // window)
+    window, windows = config.windows(dt)
     settle = int(round(config.settle_seconds / dt))
     standing = sim.params.pose.standing_height
     task = task_lib.TaskParams()

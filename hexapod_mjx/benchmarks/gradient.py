@@ -15,20 +15,18 @@ forward's (``grad_forward_env_steps_per_s``), so 1/4 means a gradient costs four
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
 from collections.abc import Callable
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from hexapod_mjx.benchmarks.physics import persistent_cache_disabled, ratio
-from hexapod_mjx.sim import HexapodSim, resolve_engine
+from hexapod_mjx.benchmarks.physics import persistent_cache_disabled, ratio, time_calls
 from hexapod_mjx.training.objective import Objective, initial_states
-from hexapod_mjx.training.tunable import TuningSpace
-from hexapod_mjx.training.tune import TuneConfig
+from hexapod_mjx.training.tune import TuneConfig, Tuner
 
 MB = 1024.0**2
 
@@ -51,27 +49,9 @@ def _memory_mb(compiled: Any) -> float:
 def _compile(fn: Callable, args: tuple, cold: bool) -> tuple[Any, float]:
     """(the compiled program, seconds to lower and compile it), the persistent cache off if `cold`."""
     start = time.perf_counter()
-    if cold:
-        with persistent_cache_disabled():
-            compiled = fn.lower(*args).compile()
-    else:
+    with persistent_cache_disabled() if cold else contextlib.nullcontext():
         compiled = fn.lower(*args).compile()
     return compiled, time.perf_counter() - start
-
-
-def _calls_per_s(fn: Callable[[], Any], seconds: float) -> tuple[float, float, Any]:
-    """(first call's seconds, calls per second after it: at least one timed call, until `seconds`
-    have passed, the last call's output)."""
-    start = time.perf_counter()
-    out = jax.block_until_ready(fn())
-    first = time.perf_counter() - start
-    calls, start = 0, time.perf_counter()
-    while True:
-        out = jax.block_until_ready(fn())
-        calls += 1
-        elapsed = time.perf_counter() - start
-        if elapsed >= seconds:
-            return first, calls / elapsed, out
 
 
 def gradient_cost(
@@ -92,11 +72,8 @@ def gradient_cost(
       FloatingPointError: the loss or the gradient at `u` is not finite.
     """
     robots = int(starts.diverged.shape[0])
-    config = objective.config
-    dt = objective.dt
-    window = max(1, int(round(config.window_seconds / dt)))
-    windows = -(-int(round(config.seconds / dt)) // window)
-    ticks = windows * window  # what `rollout_totals` steps: whole windows
+    window, windows = objective.config.windows(objective.dt)
+    ticks = windows * window  # what `rollout_totals` steps
 
     def value(u: jax.Array, starts: Any) -> jax.Array:
         return objective.mean_loss(u, starts, truncate=True)[0]
@@ -108,7 +85,11 @@ def gradient_cost(
         log(f"{name}: compiling {robots} robots x {ticks} ticks ({cache})")
         compiled, compile_s = _compile(fn, (u, starts), cold)
         log(f"{name}: timing")
-        first, rate, out = _calls_per_s(lambda c=compiled: c(u, starts), seconds)
+        start = time.perf_counter()
+        out = jax.block_until_ready(compiled(u, starts))
+        first = time.perf_counter() - start
+        calls, elapsed = time_calls(lambda c=compiled: jax.block_until_ready(c(u, starts)), seconds)
+        rate = calls / elapsed
         finite = all(bool(np.all(np.isfinite(np.asarray(x)))) for x in jax.tree_util.tree_leaves(out))
         if not finite:
             raise FloatingPointError(f"the {name} rollout's output is not finite at the start point")
@@ -136,16 +117,15 @@ def run_gradient_benchmark(
     (`training.tune.TuneConfig`: its dtype, rollout and weights, the thesis controller as the
     start, randomized robots): `robots` (default ``TuneConfig.grad_seeds``) of `seconds` each
     (default ``RolloutConfig.seconds``)."""
-    tune = TuneConfig()
-    rollout = tune.rollout if seconds is None else dataclasses.replace(tune.rollout, seconds=seconds)
-    robots = tune.grad_seeds if robots is None else robots
-    dtype = jnp.float64 if tune.dtype == "float64" else jnp.float32
-    space = TuningSpace()
-    sim = HexapodSim(space.base.robot, dtype, resolve_engine("mjx", gradients=True))
-    objective = Objective(sim, space, tune.weights, rollout)
-    starts = jax.jit(lambda key: initial_states(sim, key, robots, rollout.randomize))(
-        jax.random.PRNGKey(tune.seed)
-    )
-    u = space.to_unconstrained(space.initial_values()).astype(dtype)
-    figures, _ = gradient_cost(objective, u, starts, timing_seconds, log=log)
+    tune = TuneConfig(method="grad")
+    if robots is not None:
+        tune = dataclasses.replace(tune, grad_seeds=robots)
+    if seconds is not None:
+        tune = dataclasses.replace(tune, rollout=dataclasses.replace(tune.rollout, seconds=seconds))
+    tuner = Tuner(tune)  # the tuner's own simulator, objective and start point
+    rollout = tune.rollout
+    key = jax.random.PRNGKey(tune.seed)
+    starts = jax.jit(lambda k: initial_states(tuner.sim, k, tune.grad_seeds, rollout.randomize))(key)
+    u = tuner.x0
+    figures, _ = gradient_cost(tuner.objective, u, starts, timing_seconds, log=log)
     return {**figures, "grad_dtype": tune.dtype, "grad_seconds": float(rollout.seconds)}

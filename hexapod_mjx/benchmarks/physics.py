@@ -104,7 +104,7 @@ def ratio(numerator: float, denominator: float) -> float:
     return float(f"{numerator / denominator:.4g}")
 
 
-def _time_calls(fn: Callable[[], object], seconds: float) -> tuple[int, float]:
+def time_calls(fn: Callable[[], object], seconds: float) -> tuple[int, float]:
     """Calls `fn` until `seconds` have passed (at least once); returns (calls, elapsed seconds)."""
     calls = 0
     start = time.perf_counter()
@@ -159,7 +159,7 @@ def native_steps_per_s(m: mujoco.MjModel, seconds: float, horizon: int) -> float
         mujoco.mj_step(m, d, nstep=horizon)
 
     episode()  # warm-up
-    calls, elapsed = _time_calls(episode, seconds)
+    calls, elapsed = time_calls(episode, seconds)
     return calls * horizon / elapsed
 
 
@@ -193,7 +193,7 @@ def native_rollout_steps_per_s(
             pool.rollout(m, datas, initial, control, state=state, sensordata=sensordata)
 
         call()  # warm-up
-        calls, elapsed = _time_calls(call, seconds)
+        calls, elapsed = time_calls(call, seconds)
     if not np.all(np.isfinite(state)):
         raise FloatingPointError("mujoco.rollout produced non-finite states")
     return calls * nbatch * horizon / elapsed
@@ -235,7 +235,7 @@ def _sim_control_steps_per_s(
     t0 = time.perf_counter()
     episode()  # warm-up, includes the compile
     first_call_s = time.perf_counter() - t0
-    calls, elapsed = _time_calls(episode, seconds)
+    calls, elapsed = time_calls(episode, seconds)
     control = calls * n_ctrl * batch / elapsed
     return {
         "sim_control_steps_per_s": control,
@@ -268,7 +268,7 @@ def _closed_loop_steps_per_s(
     first_call_s = time.perf_counter() - t0
     if not np.all(np.isfinite(np.asarray(series.base))):
         raise FloatingPointError(f"the closed loop produced non-finite states at batch {batch}")
-    calls, elapsed = _time_calls(lambda: jax.block_until_ready(run(state, cstate, commands)), seconds)
+    calls, elapsed = time_calls(lambda: jax.block_until_ready(run(state, cstate, commands)), seconds)
     control = calls * ticks * batch / elapsed
     return {
         "control_steps_per_s": control,
@@ -293,7 +293,7 @@ def env_steps_per_s(batch: int, seconds: float, engine: str = "mjx") -> dict[str
     t0 = time.perf_counter()
     env.step(actions)  # warm-up, includes the compile
     first_call_s = time.perf_counter() - t0
-    calls, elapsed = _time_calls(lambda: env.step(actions), seconds)
+    calls, elapsed = time_calls(lambda: env.step(actions), seconds)
     if not np.all(np.isfinite(env.get_observations()["state"].numpy())):
         raise FloatingPointError(f"the training env produced non-finite observations at batch {batch}")
     control = calls * batch / elapsed
@@ -332,7 +332,7 @@ def _one_and_all(
         scaleout.barrier()
         calls = 0
         if scaleout.is_main():
-            calls, elapsed = _time_calls(one, seconds)
+            calls, elapsed = time_calls(one, seconds)
             rows_one.append(steps_one * calls / elapsed)
         if n == 1:
             continue
@@ -481,9 +481,9 @@ def _controller_tick_us_jax(
 
     scanned = jax.jit(lambda c: jax.lax.scan(scan_body, c, None, length=ticks))
     episode()  # warm-up, includes the compile
-    calls, elapsed = _time_calls(episode, seconds)
+    calls, elapsed = time_calls(episode, seconds)
     jax.block_until_ready(scanned(cstate0))
-    scan_calls, scan_elapsed = _time_calls(lambda: jax.block_until_ready(scanned(cstate0)), seconds)
+    scan_calls, scan_elapsed = time_calls(lambda: jax.block_until_ready(scanned(cstate0)), seconds)
     return {
         "call_us": elapsed / (calls * ticks) * 1e6,
         "scan_us": scan_elapsed / (scan_calls * ticks) * 1e6,
@@ -517,7 +517,7 @@ def _controller_tick_us_numpy(
     episode()  # warm-up
     if not np.all(np.isfinite(last[0])):
         raise FloatingPointError("the NumPy controller produced non-finite currents")
-    calls, elapsed = _time_calls(episode, seconds)
+    calls, elapsed = time_calls(episode, seconds)
     return elapsed / (calls * ticks) * 1e6
 
 
@@ -627,7 +627,7 @@ def run_benchmark(
         if not (np.all(np.isfinite(out.qpos)) and np.all(np.isfinite(out.qvel))):
             raise FloatingPointError(f"MJX produced non-finite states at batch {batch}")
         say(f"MJX: timing batch {batch}")
-        calls, elapsed = _time_calls(lambda c=compiled, d=data: jax.block_until_ready(c(d)), seconds)
+        calls, elapsed = time_calls(lambda c=compiled, d=data: jax.block_until_ready(c(d)), seconds)
         by_batch[str(batch)] = batch * horizon * calls / elapsed
         del compiled, out, data
     best_batch = int(max(by_batch, key=by_batch.get))
