@@ -21,6 +21,7 @@ from types import ModuleType
 from hexapod_mjx import scaleout
 from hexapod_mjx.commands import (
     bench,
+    bench_gradients,
     bench_runtime,
     bench_scaling,
     ecat_sim,
@@ -117,6 +118,12 @@ COMMANDS: list[Command] = [
     Command("hw-sim", "serve the C MuJoCo robot on UDP as a stand-in hardware process", hw_sim, jax=False),
     Command(
         "ecat-sim", "simulate the robot's two EtherCAT slaves on a network interface", ecat_sim, jax=False
+    ),
+    Command(
+        "bench-gradients",
+        "benchmark gradient quality: the tuning objective's pathwise gradients against an ES reference",
+        bench_gradients,
+        jax=True,
     ),
     Command(
         "bench-runtime",

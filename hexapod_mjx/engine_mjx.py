@@ -18,7 +18,7 @@ import numpy as np
 from hexapod_mjx import constants as C
 from hexapod_mjx.mjx_import import mjx
 from hexapod_mjx.model import OPTION_FIELDS, VARIED_FIELDS, build_model, model_indices, varied_arrays
-from hexapod_mjx.params import HexapodParams
+from hexapod_mjx.params import ContactSmoothing, HexapodParams
 
 
 def cast_floats(tree, dtype):
@@ -33,19 +33,57 @@ def cast_floats(tree, dtype):
     return jax.tree_util.tree_map(cast, tree)
 
 
+def smoothed(model: mjx.Model, smoothing: ContactSmoothing) -> mjx.Model:
+    """The model with its foot-floor contact pairs softened as `smoothing` says (solref
+    ``(timeconst, dampratio)``, the solimp width); every other field as it was."""
+    solref = jnp.broadcast_to(
+        jnp.asarray([smoothing.timeconst, smoothing.dampratio], model.pair_solref.dtype),
+        model.pair_solref.shape,
+    )
+    solimp = model.pair_solimp.at[:, 2].set(smoothing.width)
+    return model.replace(pair_solref=solref, pair_solimp=solimp)
+
+
+def with_smoothed_backward(step, smoothing: ContactSmoothing):
+    """`step(model, data, torque) -> data` whose forward is `step`'s and whose vector-Jacobian
+    product is that of `step` on the `smoothed` model, linearized at the same (model, data,
+    torque): the real trajectory, the smoothed model's sensitivities (a `jax.custom_vjp`)."""
+
+    @jax.custom_vjp
+    def stepped(model, data, torque):
+        return step(model, data, torque)
+
+    def forward(model, data, torque):
+        return step(model, data, torque), (model, data, torque)
+
+    def backward(inputs, cotangent):
+        _, vjp = jax.vjp(lambda m, d, t: step(smoothed(m, smoothing), d, t), *inputs)
+        return vjp(cotangent)
+
+    stepped.defvjp(forward, backward)
+    return stepped
+
+
 class MjxEngine:
     """MJX physics for `HexapodSim`, in the simulator's dtype.
 
     Args:
       params: the robot.
       dtype: float32 or float64.
+      backward: None (default): ``jax.grad`` differentiates the step itself; a
+        `ContactSmoothing`: the step's gradient is the smoothed contact model's
+        (`with_smoothed_backward`), the forward unchanged.
     """
 
     name = "mjx"
     differentiable = True
 
-    def __init__(self, params: HexapodParams, dtype: Any):
+    def __init__(self, params: HexapodParams, dtype: Any, backward: ContactSmoothing | None = None):
         self.dtype = jnp.dtype(dtype)
+        self.backward = backward
+        self._step = (
+            self._exact_step if backward is None else with_smoothed_backward(self._exact_step, backward)
+        )
         self.mj_model = build_model(params)
         self.model = cast_floats(mjx.put_model(self.mj_model), self.dtype)
         index = model_indices(self.mj_model)
@@ -72,7 +110,11 @@ class MjxEngine:
         return cast_floats(mjx.forward(model, data), self.dtype)
 
     def step(self, model: mjx.Model, data: mjx.Data, torque: jax.Array) -> mjx.Data:
-        """One physics substep with the motor torques `torque` (nu,) on the rotors."""
+        """One physics substep with the motor torques `torque` (nu,) on the rotors (its gradient:
+        the constructor's `backward`)."""
+        return self._step(model, data, torque)
+
+    def _exact_step(self, model: mjx.Model, data: mjx.Data, torque: jax.Array) -> mjx.Data:
         ctrl = data.ctrl.at[self.actuator_ids].set(torque)
         # Cast back: under jax_enable_x64 MJX promotes some float32 arrays to float64.
         return cast_floats(mjx.step(model, data.replace(ctrl=ctrl)), self.dtype)

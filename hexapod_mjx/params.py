@@ -528,6 +528,35 @@ class ContactParams(Validated):
 
 
 @dataclass(frozen=True)
+class ContactSmoothing(Validated):
+    """A softer foot-floor contact for the backward pass only (`HexapodSim` ``backward=``): the MJX
+    engine's step keeps the real contact (`ContactParams`) forward, and its vector-Jacobian product
+    is the smoothed model's at the same state (issue 27 part 2(b); the surrogate gradient through
+    contact of Song, Kim and Scaramuzza 2024). A longer time constant and a wider impedance ramp make
+    the contact force a smoother function of penetration and velocity, so the gradient sees a
+    landing coming and a lift-off going instead of a switch."""
+
+    timeconst: float = param(
+        0.05,
+        unit="s",
+        lo=0.0,
+        lo_open=True,
+        source="chosen",
+        why="contact stiffness time constant of the backward model (the real contact: 0.02 s)",
+    )
+    dampratio: float = param(1.0, unit="-", lo=0.0, lo_open=True, source="chosen", why="critically damped")
+    width: float = param(
+        0.01,
+        unit="m",
+        lo=0.0,
+        lo_open=True,
+        source="chosen",
+        why="penetration over which the impedance ramps from 0.9 to 0.95 (MuJoCo solimp width; "
+        "the real contact: 0.001 m)",
+    )
+
+
+@dataclass(frozen=True)
 class TerrainParams(Validated):
     """The floor: a plane, or a height field generated from a seed."""
 

@@ -32,7 +32,7 @@ from hexapod_mjx import actuation, sensors
 from hexapod_mjx import constants as C
 from hexapod_mjx.engine_mjx import MjxEngine, cast_floats
 from hexapod_mjx.model import VARIED_FIELDS, build_model, model_indices
-from hexapod_mjx.params import HexapodParams, param
+from hexapod_mjx.params import ContactSmoothing, HexapodParams, param
 
 CONTACT_DISTANCE = C.CONTACT_DISTANCE
 ENGINES = ("mjx", "mujoco")
@@ -169,6 +169,9 @@ class HexapodSim:
       engine: ``"mjx"`` (default) or ``"mujoco"`` (module docstring).
       threads: the ``"mujoco"`` engine's worker threads (default: this process's share of the
         machine's cores, `engine_mujoco.default_threads`).
+      backward: the ``"mjx"`` engine's gradient: None (default) differentiates the real step; a
+        `params.ContactSmoothing` differentiates a softer contact at the same states
+        (`engine_mjx.with_smoothed_backward`; the forward is the real model either way).
     """
 
     def __init__(
@@ -177,6 +180,7 @@ class HexapodSim:
         dtype=jnp.float32,
         engine: str = "mjx",
         threads: int | None = None,
+        backward: ContactSmoothing | None = None,
     ):
         if engine not in ENGINES:
             raise ValueError(f"HexapodSim.engine = {engine!r}; allowed: one of {ENGINES}")
@@ -192,11 +196,13 @@ class HexapodSim:
         self.dtype = dtype
         self.mj_model = build_model(self.params)
         if engine == "mujoco":
+            if backward is not None:
+                raise ValueError("HexapodSim.backward needs gradients; allowed with engine 'mujoco': None")
             from hexapod_mjx.engine_mujoco import MujocoEngine
 
             self.engine = MujocoEngine(self.params, dtype, threads)
         else:
-            self.engine = MjxEngine(self.params, dtype)
+            self.engine = MjxEngine(self.params, dtype, backward)
         m = self.mj_model
         (
             self.link_qpos,

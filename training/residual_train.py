@@ -530,6 +530,7 @@ def run(
     resume: bool = False,
     progress: Callable[[dict[str, float]], None] | None = None,
     env: RslRlVecEnv | None = None,
+    stored: StoredRun | None = None,
 ) -> Trainer:
     """Trains until the budget or ``max_iterations`` is spent, checkpointing every
     ``save_interval`` iterations (see the module docstring). Returns the trainer.
@@ -538,15 +539,16 @@ def run(
     over resumed processes. With ``resume`` the run's stored config is used, except
     ``budget_minutes`` and ``max_iterations``, which come from `cfg` (to extend a run); a stored
     config that lacks a field (a run of an older version) is refused with ValueError. `env`: an
-    existing batch to reuse (`Trainer`).
+    existing batch to reuse (`Trainer`). `stored`: the run's `stored_run`, where the caller has
+    read it already (a resume reads meta.json once).
     """
     run_dir = Path(run_dir)
     meta_path = run_dir / META
     base = None
     if resume:
-        stored, base = stored_run(run_dir)
+        stored_cfg, base = stored if stored is not None else stored_run(run_dir)
         cfg = dataclasses.replace(
-            stored, budget_minutes=cfg.budget_minutes, max_iterations=cfg.max_iterations
+            stored_cfg, budget_minutes=cfg.budget_minutes, max_iterations=cfg.max_iterations
         )
     elif meta_path.exists():
         raise FileExistsError(

@@ -46,7 +46,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from hexapod_mjx import provenance, scaleout
 from hexapod_mjx.constants import THESIS_TILT_BAND
 from hexapod_mjx.controllers import config as controller_config
-from hexapod_mjx.params import Validated, from_dict, param, to_dict
+from hexapod_mjx.params import ContactSmoothing, Validated, from_dict, param, to_dict
 from hexapod_mjx.sim import HexapodSim, engine_param, resolve_engine
 from hexapod_mjx.training import optimizers as opt
 from hexapod_mjx.training.objective import (
@@ -58,6 +58,7 @@ from hexapod_mjx.training.objective import (
 from hexapod_mjx.training.tunable import TuningSpace, concrete
 
 METHODS = ("cmaes", "es", "grad")
+BACKWARDS = ("exact", "smoothed")
 CHECKPOINT_SCHEMA = 1
 
 
@@ -93,12 +94,26 @@ class TuneConfig(Validated):
         "float32", unit="", choices=("float32", "float64"), source="chosen", why="rollout precision"
     )
     engine: str = engine_param()
+    backward: str = param(
+        "exact",
+        unit="",
+        choices=BACKWARDS,
+        source="chosen",
+        why="grad: the physics' gradient, the real contact's (exact) or the softer contact's of "
+        "`smoothing` at the same states (smoothed; the forward stays the real model)",
+    )
+    smoothing: ContactSmoothing = dataclasses.field(default_factory=ContactSmoothing)
     rollout: RolloutConfig = dataclasses.field(default_factory=RolloutConfig)
     weights: ObjectiveWeights = dataclasses.field(default_factory=ObjectiveWeights)
 
     def _check_relations(self) -> None:
         if self.method == "es" and self.population % 2:
             raise ValueError(f"TuneConfig.population = {self.population}; es needs an even population")
+        if self.backward == "smoothed" and self.method != "grad":
+            raise ValueError(
+                "TuneConfig.backward = 'smoothed' shapes gradients; allowed with method "
+                f"{self.method!r}: 'exact'"
+            )
         if self.method == "grad" and self.engine == "mujoco":
             raise ValueError(
                 "TuneConfig.engine = 'mujoco' has no gradients; allowed with method 'grad': 'mjx' or 'auto'"
@@ -137,7 +152,8 @@ class Tuner:
         self.space = space or TuningSpace()
         dtype = jnp.float64 if config.dtype == "float64" else jnp.float32
         engine = resolve_engine(config.engine, gradients=config.method == "grad")
-        self.sim = HexapodSim(self.space.base.robot, dtype, engine)
+        backward = config.smoothing if config.backward == "smoothed" else None
+        self.sim = HexapodSim(self.space.base.robot, dtype, engine, backward=backward)
         self.objective = Objective(self.sim, self.space, config.weights, config.rollout)
         self.devices = list(devices or jax.local_devices())
         self.processes = jax.process_count()

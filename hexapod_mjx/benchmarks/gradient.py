@@ -112,12 +112,14 @@ def run_gradient_benchmark(
     seconds: float | None = None,
     timing_seconds: float = 0.0,
     log: Callable[[str], None] = lambda _msg: None,
+    backward: str = "exact",
 ) -> dict[str, Any]:
     """`gradient_cost` of the gradient step of ``hexapod tune --method grad`` on its defaults
     (`training.tune.TuneConfig`: its dtype, rollout and weights, the thesis controller as the
     start, randomized robots): `robots` (default ``TuneConfig.grad_seeds``) of `seconds` each
-    (default ``RolloutConfig.seconds``)."""
-    tune = TuneConfig(method="grad")
+    (default ``RolloutConfig.seconds``); `backward` is ``TuneConfig.backward`` (the smoothed
+    contact's backward costs one more forward of the physics)."""
+    tune = TuneConfig(method="grad", backward=backward)
     if robots is not None:
         tune = dataclasses.replace(tune, grad_seeds=robots)
     if seconds is not None:
@@ -128,4 +130,66 @@ def run_gradient_benchmark(
     starts = jax.jit(lambda k: initial_states(tuner.sim, k, tune.grad_seeds, rollout.randomize))(key)
     u = tuner.x0
     figures, _ = gradient_cost(tuner.objective, u, starts, timing_seconds, log=log)
-    return {**figures, "grad_dtype": tune.dtype, "grad_seconds": float(rollout.seconds)}
+    return {
+        **figures,
+        "grad_dtype": tune.dtype,
+        "grad_seconds": float(rollout.seconds),
+        "grad_backward": backward,
+    }
+
+
+def step_stage_costs(robots: int = 16, seconds: float = 1.0) -> dict[str, Any]:
+    """Where the gradient's cost sits inside one MJX physics step: each stage of ``mjx.step``
+    (`mujoco.mjx._src.forward`'s order) jitted and vmapped over `robots` standing robots alone,
+    forward and ``jax.grad`` of the sum of its output's floating leaves with respect to its input
+    data, timed side by side for `seconds` each; and the whole step the same way. Returns
+    {stage: {"forward_us", "grad_us", "ratio"}} (float32, the simulator's model, 0.4 s after a
+    reset so all six feet are on the ground). The stages run one jitted call each, so their sum
+    exceeds the fused step's time; the ratios are what they are for."""
+    import jax.numpy as jnp
+    from mujoco.mjx._src import collision_driver, constraint, forward, smooth, solver
+
+    from hexapod_mjx.sim import HexapodSim
+
+    sim = HexapodSim()
+    model = sim.engine.model
+    state = sim.reset(jax.random.PRNGKey(0), robots)
+    for _ in range(100):
+        state = sim.step(state, jnp.zeros((robots, 18), sim.dtype))
+    stages = (
+        ("kinematics", smooth.kinematics),
+        ("com_pos", smooth.com_pos),
+        ("crb", smooth.crb),
+        ("factor_m", smooth.factor_m),
+        ("collision", collision_driver.collision),
+        ("make_constraint", constraint.make_constraint),
+        ("transmission", smooth.transmission),
+        ("fwd_velocity", forward.fwd_velocity),
+        ("fwd_actuation", forward.fwd_actuation),
+        ("fwd_acceleration", forward.fwd_acceleration),
+        ("solve", solver.solve),
+        ("euler", forward.euler),
+    )
+
+    def float_sum(data: Any) -> jax.Array:
+        leaves = jax.tree_util.tree_leaves(data)
+        return sum(jnp.sum(x) for x in leaves if jnp.issubdtype(x.dtype, jnp.floating))
+
+    def timed(fn: Callable, data: Any) -> float:
+        jax.block_until_ready(fn(data))
+        calls, elapsed = time_calls(lambda: jax.block_until_ready(fn(data)), seconds)
+        return elapsed / calls * 1e6
+
+    def measure(stage: Callable, data: Any) -> dict[str, float]:
+        fwd = jax.jit(jax.vmap(lambda d: stage(model, d)))
+        grad = jax.jit(jax.vmap(jax.grad(lambda d: float_sum(stage(model, d)), allow_int=True)))
+        f_us, g_us = timed(fwd, data), timed(grad, data)
+        return {"forward_us": round(f_us, 1), "grad_us": round(g_us, 1), "ratio": ratio(g_us, f_us)}
+
+    out: dict[str, Any] = {}
+    data = state.data
+    out["step"] = measure(forward.step, data)
+    for name, stage in stages:
+        out[name] = measure(stage, data)
+        data = jax.jit(jax.vmap(lambda d, s=stage: s(model, d)))(data)
+    return {"robots": robots, "stages": out}

@@ -268,12 +268,14 @@ def _closed_loop_steps_per_s(
     first_call_s = time.perf_counter() - t0
     if not np.all(np.isfinite(np.asarray(series.base))):
         raise FloatingPointError(f"the closed loop produced non-finite states at batch {batch}")
-    calls, elapsed = time_calls(lambda: jax.block_until_ready(run(state, cstate, commands)), seconds)
+    call = lambda: jax.block_until_ready(run(state, cstate, commands))  # noqa: E731
+    calls, elapsed = time_calls(call, seconds)
     control = calls * ticks * batch / elapsed
     return {
         "control_steps_per_s": control,
         "physics_steps_per_s": control * sim.n_substeps,
         "first_call_s": first_call_s,
+        "call": call,
     }
 
 
@@ -360,6 +362,7 @@ def scaling_rows(
     horizon: int,
     repeats: int = SCALING_REPEATS,
     log: Callable[[str], None] | None = None,
+    warm: dict[str, Callable] | None = None,
 ) -> dict[str, Any]:
     """The scaling rows (module docstring), called by every process of the run; the result on
     process 0 ({} on the others).
@@ -368,7 +371,11 @@ def scaling_rows(
       params: the robot. batch: robots of the whole batch (split into equal shares, rounded up).
       seconds: timing window of each one-process row. horizon: physics steps per MJX call.
       repeats: one-process / all-process pairs. log: progress lines (process 0).
+      warm: process 0's blocking calls already compiled at `batch` (``"closed_loop"``: the MJX
+        closed loop of `ticks`, ``"mjx"``: the `horizon`-step MJX rollout), used instead of
+        compiling them again.
     """
+    warm = warm or {}
     say = (log or (lambda _msg: None)) if scaleout.is_main() else (lambda _msg: None)
     n = scaleout.place().world_size
     share = -(-batch // n)
@@ -378,7 +385,7 @@ def scaling_rows(
     ticks = max(1, horizon // sim.n_substeps)
     main = scaleout.is_main()
     say(f"scaling: compiling the closed loop and MJX at batch {batch} and at {n} x {share}")
-    loop_one = _closed_loop_call(ctrl, sim, batch, ticks) if main else None
+    loop_one = (warm.get("closed_loop") or _closed_loop_call(ctrl, sim, batch, ticks)) if main else None
     loop_share = _closed_loop_call(ctrl, sim, share, ticks) if n > 1 else loop_one
     # the C engine: alone, process 0 steps on every core; shared, each process on its share
     cores = scaleout.usable_cores()
@@ -392,7 +399,7 @@ def scaling_rows(
         if n > 1
         else c_one
     )
-    mjx_one = _mjx_call(m, batch, horizon) if main else None
+    mjx_one = (warm.get("mjx") or _mjx_call(m, batch, horizon)) if main else None
     mjx_share = _mjx_call(m, share, horizon) if n > 1 else mjx_one
     per_robot = ticks * sim.n_substeps
     say(f"scaling: closed loop, 1 process vs {n}, {repeats} times")
@@ -610,6 +617,7 @@ def run_benchmark(
     say(f"MJX: compiling the batched step at batch {sizes[0]} (persistent cache off)")
     batched, home = _mjx_batched_step(m, horizon)
     by_batch: dict[str, float] = {}
+    warm_mjx: dict[int, Callable] = {}  # each batch's compiled rollout, for the scaling rows
     compile_s = lower_s = float("nan")
     for i, batch in enumerate(sizes):
         data = jax.tree_util.tree_map(lambda x, b=batch: jnp.broadcast_to(x, (b, *x.shape)), home)
@@ -627,10 +635,13 @@ def run_benchmark(
         if not (np.all(np.isfinite(out.qpos)) and np.all(np.isfinite(out.qvel))):
             raise FloatingPointError(f"MJX produced non-finite states at batch {batch}")
         say(f"MJX: timing batch {batch}")
-        calls, elapsed = time_calls(lambda c=compiled, d=data: jax.block_until_ready(c(d)), seconds)
+        warm_mjx[batch] = lambda c=compiled, d=data: jax.block_until_ready(c(d))
+        calls, elapsed = time_calls(warm_mjx[batch], seconds)
         by_batch[str(batch)] = batch * horizon * calls / elapsed
         del compiled, out, data
     best_batch = int(max(by_batch, key=by_batch.get))
+    best_mjx = warm_mjx.pop(best_batch)
+    warm_mjx.clear()  # the other batches' programs and data
     mjx_best = by_batch[str(best_batch)]
 
     say("C MuJoCo: mj_step, one thread (2 of 2)")
@@ -656,7 +667,8 @@ def run_benchmark(
     say(f"training env step on the C MuJoCo engine, batch {best_batch}")
     env_c = env_steps_per_s(best_batch, seconds, engine="mujoco")
     scaleout.barrier()  # the other processes join here
-    scaling = scaling_rows(params, scaleout.broadcast(best_batch), seconds, horizon, log=say)
+    warm = {"closed_loop": loop.pop("call"), "mjx": best_mjx}
+    scaling = scaling_rows(params, scaleout.broadcast(best_batch), seconds, horizon, log=say, warm=warm)
 
     return {
         "native_steps_per_s": round(native, 1),

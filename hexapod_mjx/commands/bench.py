@@ -2,7 +2,7 @@
 (`hexapod_mjx.benchmarks.physics`).
 
     hexapod bench [--json FILE] [--batch-sizes 1,64,256,1024] [--seconds S] [--solver newton|cg]
-                  [--grad-robots N] [--grad-seconds S | --no-grad]
+                  [--grad-robots N] [--grad-seconds S] [--grad-backward exact|smoothed | --no-grad]
     hexapod --processes 2 bench    (the scaling rows: 1 process and 2, side by side)
 
 After the physics, the cost of a gradient of the gait-tuning objective
@@ -64,6 +64,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "(default: hexapod tune's, 4 s)",
     )
     parser.add_argument(
+        "--grad-backward",
+        choices=("exact", "smoothed"),
+        default="exact",
+        help="the gradient benchmark's physics gradient (hexapod tune --backward; default: exact)",
+    )
+    parser.add_argument(
         "--no-grad", action="store_true", help="skip the gradient benchmark (its cold compiles take minutes)"
     )
     parser.add_argument(
@@ -92,8 +98,10 @@ def run(args: argparse.Namespace) -> int:
             dataclasses.replace(RolloutConfig(), seconds=args.grad_seconds)
         except ValueError as e:
             return refuse("bench", f"--grad-seconds: {e}")
-    if args.no_grad and (args.grad_seconds is not None or args.grad_robots is not None):
-        return refuse("bench", "--no-grad goes without --grad-robots and --grad-seconds")
+    if args.no_grad and (
+        args.grad_seconds is not None or args.grad_robots is not None or args.grad_backward != "exact"
+    ):
+        return refuse("bench", "--no-grad goes without --grad-robots, --grad-seconds and --grad-backward")
     # stdout carries only the JSON: whatever the imports print (mujoco.mjx reports a missing
     # `warp` there) and the progress lines go to stderr.
     with contextlib.redirect_stdout(sys.stderr):
@@ -102,11 +110,19 @@ def run(args: argparse.Namespace) -> int:
         def say(msg: str) -> None:
             print(f"[bench] {msg}", file=sys.stderr, flush=True)
 
-        results = physics.run_benchmark(params=params, log=say, **options)
-        if scaleout.is_main() and not args.no_grad:
-            results |= gradient.run_gradient_benchmark(
-                args.grad_robots, args.grad_seconds, options.get("seconds", physics.DEFAULT_SECONDS), log=say
-            )
+        try:
+            results = physics.run_benchmark(params=params, log=say, **options)
+            if scaleout.is_main() and not args.no_grad:
+                results |= gradient.run_gradient_benchmark(
+                    args.grad_robots,
+                    args.grad_seconds,
+                    options.get("seconds", physics.DEFAULT_SECONDS),
+                    log=say,
+                    backward=args.grad_backward,
+                )
+        except FloatingPointError as e:  # a diverged simulation: one line, not a traceback
+            print(f"hexapod bench: {e}; no results written", file=sys.stderr, flush=True)
+            return 1
     if scaleout.is_main():  # the run's other processes return no results
         write_json_result(results, args.json)
     return 0

@@ -159,9 +159,10 @@ def run(args: argparse.Namespace) -> int:
         def progress(row: dict[str, float]) -> None:
             print(progress_line(row, budget_s), file=sys.stderr, flush=True)
 
+        stored = None
         if args.resume:
             try:
-                residual_train.stored_run(run_dir)
+                stored = residual_train.stored_run(run_dir)
                 residual_train.check_resume_processes(run_dir)
             except (OSError, ValueError) as e:  # no run there, or one this version cannot resume
                 return refuse("train", f"--resume {run_dir}: {e}")
@@ -169,7 +170,7 @@ def run(args: argparse.Namespace) -> int:
         if main:
             print(f"[train] {run_dir}: building the env and compiling ...", file=sys.stderr, flush=True)
         trainer = residual_train.run(
-            config, run_dir, resume=bool(args.resume), progress=progress if main else None
+            config, run_dir, resume=bool(args.resume), progress=progress if main else None, stored=stored
         )
         if not main:
             return 0

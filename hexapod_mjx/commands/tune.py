@@ -66,6 +66,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--population", type=int, default=None, metavar="N", help="candidates (cmaes, es)")
     parser.add_argument("--seeds", type=int, default=None, metavar="N", help="robots per candidate")
     parser.add_argument("--grad-seeds", type=int, default=None, metavar="N", help="robots per step (grad)")
+    parser.add_argument(
+        "--backward",
+        choices=("exact", "smoothed"),
+        default="exact",
+        help="grad: differentiate the real contact (exact) or a softer one at the same states "
+        "(smoothed: params.ContactSmoothing; the rollout itself stays the real model)",
+    )
     parser.add_argument("--rollout-seconds", type=positive_float_arg, default=None, metavar="S")
     parser.add_argument(
         "--weight",
@@ -104,6 +111,7 @@ def config_from_args(args: argparse.Namespace):
         generations=args.generations,
         dtype=args.dtype,
         engine=args.engine,
+        backward=args.backward,
     )
     for name in ("population", "seeds", "grad_seeds"):
         if getattr(args, name) is not None:

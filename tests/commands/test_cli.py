@@ -173,8 +173,8 @@ def test_bench_prints_and_writes_the_results(monkeypatch, tmp_path, capsys):
         print("Failed to import warp")  # what mujoco.mjx prints on import: must not reach stdout
         return {"native_steps_per_s": 1.5, "mjx_steps_per_s_by_batch": {"2": 3.0}}
 
-    def fake_gradient(robots, seconds, timing_seconds, log):
-        calls.append((robots, seconds, timing_seconds))
+    def fake_gradient(robots, seconds, timing_seconds, log, backward):
+        calls.append((robots, seconds, timing_seconds, backward))
         return {"grad_compile_s": 7.0, "grad_to_forward_ratio": 0.25}
 
     from hexapod_mjx.benchmarks import gradient
@@ -183,12 +183,13 @@ def test_bench_prints_and_writes_the_results(monkeypatch, tmp_path, capsys):
     monkeypatch.setattr(gradient, "run_gradient_benchmark", fake_gradient)
     path = tmp_path / "bench.json"
     argv = ["bench", "--json", str(path), "--batch-sizes", "2,3", "--seconds", "0.25", "--solver", "cg"]
-    assert cli.main(argv + ["--grad-robots", "4", "--grad-seconds", "1.5"]) == 0
+    grad_argv = ["--grad-robots", "4", "--grad-seconds", "1.5", "--grad-backward", "smoothed"]
+    assert cli.main(argv + grad_argv) == 0
     kwargs, grad_args = calls
     assert kwargs["batch_sizes"] == (2, 3)
     assert kwargs["seconds"] == 0.25
     assert kwargs["params"].sim.solver == "cg"
-    assert grad_args == (4, 1.5, 0.25)  # the gradient timed over the benchmark's window too
+    assert grad_args == (4, 1.5, 0.25, "smoothed")  # the gradient timed over the benchmark's window too
     captured = capsys.readouterr()
     physics = {"native_steps_per_s": 1.5, "mjx_steps_per_s_by_batch": {"2": 3.0}}
     assert json.loads(captured.out) == json.loads(path.read_text())
@@ -197,6 +198,20 @@ def test_bench_prints_and_writes_the_results(monkeypatch, tmp_path, capsys):
     calls.clear()
     assert cli.main([*argv, "--no-grad"]) == 0 and len(calls) == 1  # the physics alone
     assert json.loads(capsys.readouterr().out) == physics
+
+
+def test_bench_reports_a_diverged_simulation_in_one_line(monkeypatch, tmp_path, capsys):
+    def diverging(**_kwargs):
+        raise FloatingPointError("MJX produced non-finite states at batch 256")
+
+    monkeypatch.setattr(bench, "run_benchmark", diverging)
+    path = tmp_path / "bench.json"
+    assert cli.main(["bench", "--no-grad", "--json", str(path)]) == 1
+    captured = capsys.readouterr()
+    assert captured.out == "" and not path.exists()
+    assert captured.err.strip().splitlines()[-1] == (
+        "hexapod bench: MJX produced non-finite states at batch 256; no results written"
+    )
 
 
 def test_run_benchmark_rejects_bad_arguments():

@@ -1,0 +1,125 @@
+"""How well the pathwise gradients of the gait-tuning objective point, as JSON (issue 27 part 2):
+the cosine between the gradient ``hexapod tune --method grad`` steps on and a large-sample
+evolution-strategies estimate of the gradient of the same objective smoothed in expectation.
+
+    hexapod bench-gradients [--seconds 2,4] [--robots 4,16] [--pairs 64] [--sigma 0.1] [--json FILE]
+
+For each rollout length: `robots` (the largest of ``--robots``) randomized robot starts; the
+reference is the antithetic ES estimate of the gradient of J(u) = E_eps L(u + sigma eps) at the
+thesis controller's u, L the mean loss over those robots (`Objective.evaluate`, the real forward
+model, common random numbers):
+
+    g_ES = 1 / (2 N sigma) sum_i (L(u + sigma eps_i) - L(u - sigma eps_i)) eps_i,   N = pairs.
+
+Its own noise is stated by the cosine between its two halves (``es_half_cosine``): a
+pathwise gradient cannot be expected to agree with the reference better than the reference
+agrees with itself. Each pathwise gradient (``backward`` ``exact``: MJX's own, ``smoothed``: the
+softer contact's of `params.ContactSmoothing`, `engine_mjx.with_smoothed_backward`) is that of
+``Objective.mean_loss(u, starts, truncate=True)`` on the first k robots, k in ``--robots``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hexapod_mjx.training.objective import initial_states
+from hexapod_mjx.training.tune import BACKWARDS, TuneConfig, Tuner
+
+CHUNK = 8  # ES candidates per compiled call (times the robots: 128 rollouts at 16 robots)
+
+
+def cosine(a: np.ndarray, b: np.ndarray) -> float:
+    """a . b / (|a| |b|); NaN if either is zero."""
+    norm = float(np.linalg.norm(a) * np.linalg.norm(b))
+    return float(np.dot(a, b) / norm) if norm > 0 else float("nan")
+
+
+def _tuner(backward: str, robots: int, seconds: float, seed: int) -> Tuner:
+    tune = TuneConfig(method="grad", backward=backward, grad_seeds=robots, seed=seed)
+    return Tuner(dataclasses.replace(tune, rollout=dataclasses.replace(tune.rollout, seconds=seconds)))
+
+
+def es_gradient(tuner: Tuner, u: jax.Array, starts: Any, pairs: int, sigma: float, key: jax.Array):
+    """(the antithetic ES gradient over `pairs` directions, its two halves' estimates), every
+    candidate on every robot of `starts`."""
+    eps = jax.random.normal(key, (pairs, u.shape[0]), u.dtype)
+    candidates = jnp.concatenate([u + sigma * eps, u - sigma * eps])
+    # In chunks of CHUNK candidates, one compiled program: one call of all 2 x 64 candidates x
+    # 16 robots (2,048 rollouts) hung at 0 % CPU in XLA's CPU runtime (jax 0.10.2, 2026-12-25).
+    evaluate = jax.jit(lambda c: tuner.objective.evaluate(c, starts)["loss"])
+    padded = -(-len(candidates) // CHUNK) * CHUNK
+    candidates_padded = jnp.concatenate(
+        [candidates, jnp.broadcast_to(u, (padded - len(candidates), u.shape[0]))]
+    )
+    chunks = [np.asarray(evaluate(candidates_padded[i : i + CHUNK])) for i in range(0, padded, CHUNK)]
+    losses = np.concatenate(chunks).astype(np.float64)[: len(candidates)]
+    if not np.all(np.isfinite(losses)):
+        raise FloatingPointError("an ES candidate's loss is not finite")
+    weights = (losses[:pairs] - losses[pairs:]) / (2.0 * sigma)
+    e = np.asarray(eps, np.float64)
+    half = pairs // 2
+    estimate = lambda rows: weights[rows] @ e[rows] / len(weights[rows])  # noqa: E731
+    return estimate(slice(None)), estimate(slice(0, half)), estimate(slice(half, None))
+
+
+def gradient_quality(
+    seconds: tuple[float, ...] = (2.0, 4.0),
+    robots: tuple[int, ...] = (4, 16),
+    pairs: int = 64,
+    sigma: float = 0.1,
+    seed: int = 0,
+    log=lambda _msg: None,
+) -> dict[str, Any]:
+    """The cosines (module docstring) per rollout length, robot count and backward."""
+    rows = []
+    most = max(robots)
+    for horizon in seconds:
+        reference = _tuner("exact", most, horizon, seed)
+        key_starts, key_es = jax.random.split(jax.random.PRNGKey(seed))
+        starts = jax.jit(lambda k, t=reference: initial_states(t.sim, k, most, t.config.rollout.randomize))(
+            key_starts
+        )
+        u = reference.x0
+        log(f"{horizon:g} s: ES reference, {2 * pairs} candidates x {most} robots")
+        start = time.perf_counter()
+        g_es, half_a, half_b = es_gradient(reference, u, starts, pairs, sigma, key_es)
+        es_s = time.perf_counter() - start
+        for backward in BACKWARDS:
+            for k in robots:
+                tuner = _tuner(backward, k, horizon, seed)
+                first = jax.tree_util.tree_map(lambda x, k=k: x[:k], starts)
+                log(f"{horizon:g} s: {backward} gradient on {k} robots (compiling)")
+                start = time.perf_counter()
+                grad = jax.jit(jax.grad(lambda v, s, t=tuner: t.objective.mean_loss(v, s, True)[0]))
+                g = np.asarray(grad(u, first), np.float64)
+                if not np.all(np.isfinite(g)):
+                    raise FloatingPointError(f"the {backward} gradient is not finite")
+                rows.append(
+                    {
+                        "seconds": horizon,
+                        "robots": k,
+                        "backward": backward,
+                        "cosine_to_es": round(cosine(g, g_es), 4),
+                        "norm": float(np.linalg.norm(g)),
+                        "compile_and_call_s": round(time.perf_counter() - start, 1),
+                    }
+                )
+                log(json.dumps(rows[-1]))
+        rows.append(
+            {
+                "seconds": horizon,
+                "robots": most,
+                "backward": "es_reference",
+                "es_half_cosine": round(cosine(half_a, half_b), 4),
+                "norm": float(np.linalg.norm(g_es)),
+                "es_s": round(es_s, 1),
+            }
+        )
+    return {"pairs": pairs, "sigma": sigma, "seed": seed, "dimension": int(u.shape[0]), "rows": rows}

@@ -1,0 +1,88 @@
+"""``hexapod bench-gradients``: how well the pathwise gradients of the gait-tuning objective point,
+as JSON (`hexapod_mjx.benchmarks.gradient_quality`: cosines to an ES reference per rollout
+length, robots and backward).
+
+    hexapod bench-gradients [--seconds 2,4] [--robots 4,16] [--pairs 64] [--sigma 0.1] [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import sys
+
+from hexapod_mjx.commands.args import (
+    batch_sizes_arg,
+    positive_float_arg,
+    ranged_arg,
+    refuse,
+    write_json_result,
+)
+
+
+def _seconds_arg(text: str) -> tuple[float, ...]:
+    """Comma-separated rollout lengths, each a finite number > 0 (RolloutConfig checks the rest)."""
+    return tuple(positive_float_arg(part) for part in text.split(","))
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``hexapod bench-gradients``."""
+    parser.add_argument(
+        "--seconds",
+        type=_seconds_arg,
+        default=(2.0, 4.0),
+        metavar="S,S,...",
+        help="rollout lengths (default 2,4)",
+    )
+    parser.add_argument(
+        "--robots",
+        type=batch_sizes_arg,
+        default=(4, 16),
+        metavar="N,N,...",
+        help="robots per pathwise gradient; the ES reference uses the largest (default 4,16)",
+    )
+    parser.add_argument(
+        "--pairs",
+        type=ranged_arg(int, 2, 4096),
+        default=64,
+        metavar="N",
+        help="ES antithetic pairs (default 64)",
+    )
+    parser.add_argument(
+        "--sigma",
+        type=positive_float_arg,
+        default=0.1,
+        metavar="S",
+        help="ES perturbation in u (default 0.1)",
+    )
+    parser.add_argument("--seed", type=ranged_arg(int, 0, 2**31 - 1), default=0)
+    parser.add_argument("--json", metavar="FILE", help="also write the results to FILE")
+
+
+def run(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from hexapod_mjx.training.objective import RolloutConfig
+
+    for seconds in args.seconds:
+        try:  # its bounds, checked before the minutes of rollouts
+            dataclasses.replace(RolloutConfig(), seconds=seconds)
+        except ValueError as e:
+            return refuse("bench-gradients", f"--seconds: {e}")
+    with contextlib.redirect_stdout(sys.stderr):  # stdout carries only the JSON
+        from hexapod_mjx.benchmarks.gradient_quality import gradient_quality
+
+        try:
+            result = gradient_quality(
+                args.seconds,
+                args.robots,
+                args.pairs,
+                args.sigma,
+                args.seed,
+                log=lambda m: print(f"[bench-gradients] {m}", file=sys.stderr, flush=True),
+            )
+        except FloatingPointError as e:
+            print(f"hexapod bench-gradients: {e}; no results written", file=sys.stderr, flush=True)
+            return 1
+    write_json_result(result, args.json)
+    return 0
