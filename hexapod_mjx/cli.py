@@ -33,6 +33,7 @@ from hexapod_mjx.commands import (
     startup,
     train,
     tune,
+    tune_table,
     walk,
 )
 from hexapod_mjx.commands import eval as eval_command
@@ -80,10 +81,16 @@ COMMANDS: list[Command] = [
     ),
     Command(
         "tune",
-        "tune the gait by vectorized rollouts (CMA-ES, OpenAI-ES or gradients through MJX)",
+        "tune the gait by vectorized rollouts (CMA-ES, OpenAI-ES, guided ES or gradients through MJX)",
         tune,
         jax=True,
         scales="jax",
+    ),
+    Command(
+        "tune-table",
+        "compare tuning runs at equal wall clock (5, 10, ... minutes) on the same held-out robots",
+        tune_table,
+        jax=True,
     ),
     Command(
         "train",

@@ -23,6 +23,7 @@ tutorial with these differences in pycma 4.5.0, each configured away where a tes
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import cma  # pycma: a test dependency (the "test" extra), pinned in constraints.txt
@@ -314,6 +315,73 @@ def test_es_minimizes_sphere_10d():
     sgd = opt.ESParams(popsize=50, sigma=0.1, optimizer="sgd", learning_rate=0.005)
     state, hist = jax.jit(_run_es, static_argnums=(0, 2))(sgd, jnp.ones(10), 300, jax.random.key(2))
     assert float(sphere(state.mean)) < 0.1 * float(hist[0])
+
+
+# --------------------------------------------------------------------------------------------------
+# Guided ES
+# --------------------------------------------------------------------------------------------------
+
+
+def test_guided_es_samples_the_covariance_of_maheswaranathan_et_al():
+    """noise ~ N(0, alpha I + (1 - alpha) n/r U U^T), U spanning the kept gradients (r of them)."""
+    n, alpha = 6, 0.3
+    params = opt.GuidedESParams(es=opt.ESParams(popsize=400_000, sigma=0.1), alpha=alpha, subspace=3)
+    state = opt.guided_es_init(jnp.zeros(n), params)
+    g1, g2 = jnp.array([3.0, 0, 0, 0, 0, 0]), jnp.array([1.0, 1, 0, 0, 0, 0])
+    state = opt.guided_es_guide(opt.guided_es_guide(state, g1), g2)
+    state = opt.guided_es_guide(state, jnp.full(n, jnp.nan))  # a non-finite gradient: an empty slot
+    _, noise = opt.guided_es_ask(state, jax.random.key(0), params)
+    span = np.zeros((n, n))
+    span[0, 0] = span[1, 1] = 1.0  # the projector onto span{g1, g2}, r = 2
+    expected = alpha * np.eye(n) + (1 - alpha) * n / 2 * span
+    np.testing.assert_allclose(np.cov(np.asarray(noise).T), expected, atol=0.03)
+    # alpha = 1, or no usable gradient: OpenAI-ES's draw for the same key, bit for bit
+    plain = opt.es_ask(state.es, jax.random.key(1), params.es)[1]
+    iso = dataclasses.replace(params, alpha=1.0)
+    np.testing.assert_array_equal(opt.guided_es_ask(state, jax.random.key(1), iso)[1], plain)
+    empty = opt.guided_es_init(jnp.zeros(n), params)
+    np.testing.assert_array_equal(opt.guided_es_ask(empty, jax.random.key(1), params)[1], plain)
+
+
+def _guided_run(alpha, surrogate, gens=150, key=0):
+    """Guided ES on a 100-D ill-conditioned quadratic with 10 candidates a generation."""
+    a = jnp.logspace(0, 2, 100)
+    f = lambda x: jnp.sum(a * x**2, axis=-1)  # noqa: E731
+    es = opt.ESParams(popsize=10, sigma=0.05, adam=opt.AdamParams(learning_rate=0.02))
+    params = opt.GuidedESParams(es=es, alpha=alpha, subspace=2)
+
+    def body(state, k):
+        k_guide, k_ask = jax.random.split(k)
+        state = opt.guided_es_guide(state, surrogate(state.mean, k_guide))
+        x, noise = opt.guided_es_ask(state, k_ask, params)
+        return opt.guided_es_tell(state, noise, f(x), params), None
+
+    x0 = jnp.ones(100)
+    state, _ = jax.lax.scan(body, opt.guided_es_init(x0, params), jax.random.split(jax.random.key(key), gens))
+    return float(f(state.mean) / f(x0))
+
+
+def test_guided_es_uses_a_biased_surrogate_gradient_and_survives_a_useless_one():
+    """A surrogate correlated with the true gradient (the gradient plus a fixed bias and noise,
+    together about as large: cosine ~0.6) speeds the search up; with a surrogate of pure noise
+    the search still converges, at the price of the variance it spends on it."""
+    a = jnp.logspace(0, 2, 100)
+    bias = jax.random.normal(jax.random.key(7), (100,))
+
+    def biased(x, k):
+        g = 2 * a * x
+        scale = jnp.linalg.norm(g) / 10.0
+        return g + scale * (bias + jax.random.normal(k, (100,)))
+
+    plain = _guided_run(1.0, biased)
+    guided = _guided_run(0.5, biased)
+    useless = _guided_run(0.5, lambda x, k: jax.random.normal(k, (100,)))
+    print(
+        f"100-D quadratic, f/f0 after 150 generations: ES {plain:.3f}, guided {guided:.3f}, "
+        f"noise-guided {useless:.3f}"
+    )
+    assert guided < 0.7 * plain  # observed 0.53-0.61 over keys 0-2
+    assert useless < 0.3 and useless < 2.0 * plain  # still converging; observed 1.5-1.7x plain
 
 
 # --------------------------------------------------------------------------------------------------

@@ -136,6 +136,23 @@ def test_killed_run_resumes_to_the_same_result(tmp_path):
             np.testing.assert_array_equal(a[k], b[k])
     strip = lambda h: [{k: v for k, v in r.items() if k != "elapsed_seconds"} for r in h]  # noqa: E731
     assert strip(resumed["history"]) == strip(whole["history"])
+    # the solution after each generation is kept across the resume, the last one is the result
+    kept = tune.load_solutions(tmp_path / "killed")
+    assert len(kept) == 3
+    np.testing.assert_array_equal(np.stack(kept), np.stack(tune.load_solutions(tmp_path / "whole")))
+    np.testing.assert_array_equal(kept[-1], np.asarray(whole["u"]))
+    first, record = tune.solution_at(tmp_path / "whole", whole["history"][0]["elapsed_seconds"] / 60.0)
+    assert record["generation"] == 1 and np.array_equal(first, kept[0])
+    assert tune.solution_at(tmp_path / "whole", 1e-9) == (None, None)  # no generation that early
+    # the equal-wall-clock table: before the first generation a run's result is the thesis start;
+    # at the end the interrupted and the whole run recommend the same u, so score the same
+    from hexapod_mjx.benchmarks.tuning_table import tuning_table
+
+    table = tuning_table([tmp_path / "whole", tmp_path / "killed"], (1e-9, 1e6), 2, 0.3, 0.1)
+    early, late = table["rows"][0::2], table["rows"][1::2]
+    assert all("candidate" not in r and r["heldout_loss"] == table["thesis"]["loss"] for r in early)
+    assert late[0]["heldout_loss"] == late[1]["heldout_loss"] != table["thesis"]["loss"]
+    assert [r["generations"] for r in late] == [3, 3] and table["winner"]["1e+06"] == "cmaes"
     meta = json.loads((tmp_path / "whole" / "meta.json").read_text())
     assert meta["config"]["seed"] == 0 and meta["versions"]["jax"] == jax.__version__
     assert any((tmp_path / "whole" / "tensorboard").iterdir())
@@ -172,6 +189,15 @@ def test_config_errors_name_the_field():
         tune.TuneConfig(method="pso")
     with pytest.raises(ValueError, match="even population"):
         tune.TuneConfig(method="es", population=5)
+    with pytest.raises(ValueError, match="guided needs an even population"):
+        tune.TuneConfig(method="guided", population=5)
+    with pytest.raises(ValueError, match="TuneConfig.guide_alpha"):
+        tune.TuneConfig(method="guided", guide_alpha=1.5)
+    assert tune.TuneConfig(method="guided", backward="smoothed").backward == "smoothed"
+    assert (
+        tune.robots_per_generation(tune.TuneConfig(method="guided", population=4, seeds=2, grad_seeds=8))
+        == 18
+    )
     with pytest.raises(ValueError, match="RolloutConfig.settle_seconds"):
         RolloutConfig(seconds=1.0, settle_seconds=1.0)
 

@@ -1,4 +1,4 @@
-"""Optimizers in plain JAX (no optax): Adam, OpenAI-ES and CMA-ES, each as pure ask/tell functions.
+"""Optimizers in plain JAX (no optax): Adam, OpenAI-ES, guided ES and CMA-ES, as pure ask/tell functions.
 
 Conventions shared by all three:
 
@@ -24,6 +24,11 @@ References:
   Scalable Alternative to Reinforcement Learning", arXiv:1703.03864 (2017), Algorithm 1 with
   mirrored (antithetic) sampling and centred-rank fitness shaping (their Sec. 2.2 and the
   reference implementation), the update applied by Adam, optional L2 weight decay.
+* Guided ES: N. Maheswaranathan, L. Metz, G. Tucker, D. Choi, J. Sohl-Dickstein, "Guided
+  evolutionary strategies: augmenting random search with surrogate gradients", ICML 2019: the
+  perturbations are drawn from alpha/n I + (1 - alpha)/k U U^T, U an orthonormal basis of the k
+  most recent surrogate gradients (their Algorithm 1), here with OpenAI-ES's mirrored sampling,
+  centred ranks and Adam on the mean.
 * CMA-ES: N. Hansen, "The CMA Evolution Strategy: A Tutorial", arXiv:1604.00772 (2016), the
   algorithm summary of its Appendix A and the default parameters of its Table 1, with positive
   recombination weights only (no active CMA, i.e. w_i = 0 for i > mu).
@@ -57,6 +62,12 @@ __all__ = [
     "es_tell",
     "es_gradient",
     "centered_ranks",
+    "GuidedESParams",
+    "GuidedESState",
+    "guided_es_init",
+    "guided_es_guide",
+    "guided_es_ask",
+    "guided_es_tell",
     "CMAParams",
     "CMAState",
     "CMAConstants",
@@ -343,6 +354,98 @@ def es_tell(state: ESState, noise: jax.Array, fitness: jax.Array, params: ESPara
         opt = _sgd_update(state.opt, g, params.learning_rate, params.adam.max_grad_norm)
     sigma = jnp.maximum(state.sigma * params.sigma_decay, params.sigma_min).astype(state.sigma.dtype)
     return ESState(opt=opt, sigma=sigma, generation=state.generation + 1)
+
+
+# --------------------------------------------------------------------------------------------------
+# Guided ES
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class GuidedESParams(Validated):
+    """Guided ES (Maheswaranathan et al. 2019): OpenAI-ES (``es``) whose perturbations lean towards
+    the subspace of the ``subspace`` most recent surrogate gradients."""
+
+    es: ESParams = dataclasses.field(default_factory=ESParams)
+    alpha: float = param(
+        0.5,
+        unit="-",
+        lo=0.0,
+        hi=1.0,
+        source="Maheswaranathan et al. 2019",
+        why="share of the perturbation variance in the full space; 1 is plain ES, 0 searches "
+        "the gradients' subspace only",
+    )
+    subspace: int = param(
+        1, unit="-", lo=1, hi=64, source="chosen", why="k: surrogate gradients kept, newest first"
+    )
+
+
+@struct.dataclass
+class GuidedESState:
+    """Guided-ES state: the ES state and the k most recent surrogate gradients as unit rows
+    (``guide`` (k, dim), newest first; a zero row is an empty slot or a non-finite gradient)."""
+
+    es: ESState
+    guide: jax.Array
+
+    @property
+    def mean(self) -> jax.Array:
+        return self.es.mean
+
+    @property
+    def sigma(self) -> jax.Array:
+        return self.es.sigma
+
+
+def guided_es_init(x0: jax.Array, params: GuidedESParams) -> GuidedESState:
+    """Guided-ES state with mean ``x0`` (1-D) and no surrogate gradient yet."""
+    es = es_init(x0, params.es)
+    return GuidedESState(es=es, guide=jnp.zeros((params.subspace, es.mean.shape[0]), es.mean.dtype))
+
+
+def guided_es_guide(state: GuidedESState, surrogate: jax.Array) -> GuidedESState:
+    """Pushes a surrogate gradient (e.g. a pathwise gradient of the loss at the mean), scaled to
+    unit length, onto the front of ``guide``; the oldest drops out. Only its direction is used.
+    A non-finite or zero gradient enters as a zero row, which `guided_es_ask` ignores."""
+    norm = jnp.linalg.norm(surrogate)
+    usable = jnp.isfinite(norm) & (norm > 0)
+    row = jnp.where(usable, surrogate / jnp.where(usable, norm, 1.0), 0.0).astype(state.guide.dtype)
+    return state.replace(guide=jnp.concatenate([row[None], state.guide[:-1]], axis=0))
+
+
+def guided_es_ask(
+    state: GuidedESState, key: jax.Array, params: GuidedESParams
+) -> tuple[jax.Array, jax.Array]:
+    """Mirrored candidates ``mean + sigma * noise`` with noise ~ N(0, alpha I + (1 - alpha) n/r U U^T).
+
+    U (n, r) is an orthonormal basis (SVD) of the r linearly independent rows of ``guide``; the
+    covariance has trace n, the same as plain ES's identity, so sigma means the same in both.
+    With no usable surrogate gradient (r = 0) or ``alpha = 1`` the noise is `es_ask`'s draw for
+    the same key exactly. Returns ``(candidates, noise)``, both (pop, n)."""
+    half = params.es.popsize // 2
+    mean = state.mean
+    dim = mean.shape[0]
+    iso = jax.random.normal(key, (half, dim), mean.dtype)
+    # the kept rows are unit or zero: a singular value near 0 is an empty slot or a repeat
+    basis, singular, _ = jnp.linalg.svd(state.guide.T, full_matrices=False)  # (n, k), (k,)
+    independent = singular > 1e-3
+    rank = jnp.sum(independent)
+    alpha = jnp.where(rank > 0, params.alpha, 1.0).astype(mean.dtype)
+    coeffs = jax.random.normal(jax.random.fold_in(key, 1), (half, params.subspace), mean.dtype)
+    along = (coeffs * independent) @ basis.T
+    scale = jnp.sqrt((1.0 - alpha) * dim / jnp.maximum(rank, 1)).astype(mean.dtype)
+    eps = jnp.sqrt(alpha) * iso + scale * along
+    noise = jnp.concatenate([eps, -eps], axis=0)
+    return mean + state.sigma * noise, noise
+
+
+def guided_es_tell(
+    state: GuidedESState, noise: jax.Array, fitness: jax.Array, params: GuidedESParams
+) -> GuidedESState:
+    """`es_tell` on the guided draws: the centred-rank estimate along the perturbations taken
+    (a descent direction of the smoothed loss, biased towards the guides' subspace)."""
+    return state.replace(es=es_tell(state.es, noise, fitness, params.es))
 
 
 # --------------------------------------------------------------------------------------------------

@@ -1,4 +1,4 @@
-"""Gait tuning by vectorized rollouts: CMA-ES, OpenAI-ES or Adam on analytic gradients.
+"""Gait tuning by vectorized rollouts: CMA-ES, OpenAI-ES, guided ES or Adam on analytic gradients.
 
 One generation is one jitted function of (optimizer state, generation index): it draws that
 generation's robots (randomized physics and start poses from ``fold_in(seed, generation)``),
@@ -13,6 +13,12 @@ is stopped and resumed from its checkpoint continues exactly as if it had not st
 * ``grad``: Adam on ``jax.grad`` of the mean loss over ``grad_seeds`` robots through the MJX
   rollout, truncated to ``RolloutConfig.window_seconds`` windows (`objective.rollout_totals`);
   a non-finite gradient skips the step (counted).
+* ``guided``: guided ES (Maheswaranathan et al. 2019): each generation first takes the pathwise
+  gradient of ``grad``'s loss at the mean on ``grad_seeds`` robots (MJX), then draws OpenAI-ES's
+  mirrored candidates from a covariance that leans towards the recent gradients
+  (``guide_alpha``, ``guide_subspace``) and rolls them out on the run's engine (the C engine on a
+  CPU): a first/zeroth-order hybrid whose ranking is zeroth order, so a gradient that points
+  wrongly costs samples but cannot pull the mean by itself.
 
 Scale-out, in one process: the robot batch is sharded over the process's devices
 (``jax.local_devices()``) along one mesh axis (``robots``) with ``jax.sharding``; XLA partitions
@@ -57,7 +63,8 @@ from hexapod_mjx.training.objective import (
 )
 from hexapod_mjx.training.tunable import TuningSpace, concrete
 
-METHODS = ("cmaes", "es", "grad")
+METHODS = ("cmaes", "es", "grad", "guided")
+GRADIENT_METHODS = ("grad", "guided")  # the methods that differentiate the MJX rollout
 BACKWARDS = ("exact", "smoothed")
 CHECKPOINT_SCHEMA = 1
 
@@ -90,6 +97,17 @@ class TuneConfig(Validated):
     grad_seeds: int = param(
         16, unit="-", lo=1, hi=4096, source="chosen", why="robots per gradient step (grad)"
     )
+    guide_alpha: float = param(
+        0.5,
+        unit="-",
+        lo=0.0,
+        hi=1.0,
+        source="Maheswaranathan et al. 2019",
+        why="guided: share of the perturbation variance in the full space (1: plain ES)",
+    )
+    guide_subspace: int = param(
+        1, unit="-", lo=1, hi=64, source="chosen", why="guided: pathwise gradients the search leans on"
+    )
     dtype: str = param(
         "float32", unit="", choices=("float32", "float64"), source="chosen", why="rollout precision"
     )
@@ -99,7 +117,7 @@ class TuneConfig(Validated):
         unit="",
         choices=BACKWARDS,
         source="chosen",
-        why="grad: the physics' gradient, the real contact's (exact) or the softer contact's of "
+        why="grad, guided: the physics' gradient, the real contact's (exact) or the softer contact's of "
         "`smoothing` at the same states (smoothed; the forward stays the real model)",
     )
     smoothing: ContactSmoothing = dataclasses.field(default_factory=ContactSmoothing)
@@ -107,9 +125,11 @@ class TuneConfig(Validated):
     weights: ObjectiveWeights = dataclasses.field(default_factory=ObjectiveWeights)
 
     def _check_relations(self) -> None:
-        if self.method == "es" and self.population % 2:
-            raise ValueError(f"TuneConfig.population = {self.population}; es needs an even population")
-        if self.backward == "smoothed" and self.method != "grad":
+        if self.method in ("es", "guided") and self.population % 2:
+            raise ValueError(
+                f"TuneConfig.population = {self.population}; {self.method} needs an even population"
+            )
+        if self.backward == "smoothed" and self.method not in GRADIENT_METHODS:
             raise ValueError(
                 "TuneConfig.backward = 'smoothed' shapes gradients; allowed with method "
                 f"{self.method!r}: 'exact'"
@@ -121,10 +141,14 @@ class TuneConfig(Validated):
 
 
 def robots_per_generation(config: TuneConfig) -> int:
-    """Robots one generation simulates (the mean is evaluated with the CMA-ES/ES candidates)."""
-    if config.method == "grad":
-        return config.grad_seeds
-    return (config.population + 1) * config.seeds
+    """Robots one generation simulates (the mean is evaluated with the CMA-ES/ES candidates;
+    guided ES adds its gradient's robots)."""
+    return population_robots(config) + (config.grad_seeds if config.method in GRADIENT_METHODS else 0)
+
+
+def population_robots(config: TuneConfig) -> int:
+    """Robots of a generation's candidates and mean (CMA-ES, ES, guided ES); 0 for grad."""
+    return 0 if config.method == "grad" else (config.population + 1) * config.seeds
 
 
 def run_metadata(packages: tuple[str, ...] = provenance.PACKAGES) -> dict[str, Any]:
@@ -153,23 +177,32 @@ class Tuner:
         dtype = jnp.float64 if config.dtype == "float64" else jnp.float32
         engine = resolve_engine(config.engine, gradients=config.method == "grad")
         backward = config.smoothing if config.backward == "smoothed" else None
-        self.sim = HexapodSim(self.space.base.robot, dtype, engine, backward=backward)
+        differentiates = config.method in GRADIENT_METHODS
+        # the rollouts that are ranked or scored (and held out) step `sim`; gradients `grad_sim`
+        robot = self.space.base.robot
+        self.sim = HexapodSim(robot, dtype, engine, backward=backward if engine == "mjx" else None)
         self.objective = Objective(self.sim, self.space, config.weights, config.rollout)
+        self.grad_sim, self.grad_objective = self.sim, self.objective
+        if differentiates and engine != "mjx":
+            self.grad_sim = HexapodSim(robot, dtype, "mjx", backward=backward)
+            self.grad_objective = Objective(self.grad_sim, self.space, config.weights, config.rollout)
         self.devices = list(devices or jax.local_devices())
         self.processes = jax.process_count()
-        robots = robots_per_generation(config)
-        if self.processes > 1 and config.method == "grad" and config.grad_seeds % self.processes:
+        if self.processes > 1 and differentiates and config.grad_seeds % self.processes:
             raise ValueError(
                 f"TuneConfig: grad_seeds = {config.grad_seeds} must be a multiple of the "
                 f"{self.processes} processes it is split over"
             )
-        per_process = len(scaleout.share(robots)) if config.method != "grad" else robots // self.processes
-        if per_process % len(self.devices):
-            what = "grad_seeds" if config.method == "grad" else "(population + 1) * seeds"
-            raise ValueError(
-                f"TuneConfig: {what} = {robots} robots per generation ({per_process} per process) "
-                f"must be a multiple of the {len(self.devices)} devices they are sharded over"
-            )
+        shares = {"(population + 1) * seeds": (population_robots(config), None)}
+        if differentiates:
+            shares["grad_seeds"] = (config.grad_seeds, config.grad_seeds // self.processes)
+        for what, (robots, per_process) in shares.items():
+            per_process = len(scaleout.share(robots)) if per_process is None else per_process
+            if robots and per_process % len(self.devices):
+                raise ValueError(
+                    f"TuneConfig: {what} = {robots} robots per generation ({per_process} per process) "
+                    f"must be a multiple of the {len(self.devices)} devices they are sharded over"
+                )
         self.mesh = Mesh(np.array(self.devices), ("robots",))
         self.robot_sharding = NamedSharding(self.mesh, PartitionSpec("robots"))
         self.x0 = self.space.to_unconstrained(self.space.initial_values()).astype(dtype)
@@ -192,6 +225,11 @@ class Tuner:
         )
 
     @property
+    def guided_params(self) -> opt.GuidedESParams:
+        c = self.config
+        return opt.GuidedESParams(es=self.es_params, alpha=c.guide_alpha, subspace=c.guide_subspace)
+
+    @property
     def adam_params(self) -> opt.AdamParams:
         return opt.AdamParams(learning_rate=self.config.learning_rate, max_grad_norm=1.0)
 
@@ -204,6 +242,8 @@ class Tuner:
             state = opt.cmaes_init(self.x0, self.config.sigma, self.cma_params)
         elif self.config.method == "es":
             state = opt.es_init(self.x0, self.es_params)
+        elif self.config.method == "guided":
+            state = opt.guided_es_init(self.x0, self.guided_params)
         else:
             state = opt.adam_init(self.x0)
         shapes = jax.eval_shape(self._generation_fn, state, jnp.zeros((), jnp.int32))[0]
@@ -216,29 +256,37 @@ class Tuner:
 
     @staticmethod
     def solution(state: Any) -> jax.Array:
-        """The current recommended u: the CMA-ES / ES mean, Adam's iterate."""
+        """The current recommended u: the CMA-ES / ES / guided-ES mean, Adam's iterate."""
         return state.mean if hasattr(state, "mean") else state.x
 
     # --- one generation ----------------------------------------------------------------------
-    def _starts(self, key: jax.Array, robots: int):
-        state = initial_states(self.sim, key, robots, self.config.rollout.randomize)
+    def _starts(self, key: jax.Array, robots: int, sim: HexapodSim | None = None):
+        state = initial_states(sim or self.sim, key, robots, self.config.rollout.randomize)
         return jax.lax.with_sharding_constraint(state, self.robot_sharding)
+
+    def _gradient_starts(self, generation: jax.Array):
+        """The `grad_seeds` robots generation `generation` differentiates (on `grad_sim`)."""
+        key = jax.random.fold_in(jax.random.PRNGKey(self.config.seed), generation)
+        return self._starts(jax.random.split(key)[1], self.config.grad_seeds, self.grad_sim)
+
+    def _value_and_grad(self, u: jax.Array, starts: Any) -> tuple:
+        """((mean loss, mean terms), d loss / d u) of the truncated rollouts from `starts`."""
+        return jax.value_and_grad(self.grad_objective.mean_loss, has_aux=True)(u, starts, True)
 
     def _generation_fn(self, state: Any, generation: jax.Array) -> tuple[Any, dict]:
         c = self.config
-        key = jax.random.fold_in(jax.random.PRNGKey(c.seed), generation)
-        k_ask, k_env = jax.random.split(key)
         if c.method == "grad":
-            starts = self._starts(k_env, c.grad_seeds)
-            (value, terms), grad = jax.value_and_grad(self.objective.mean_loss, has_aux=True)(
-                state.x, starts, True
-            )
+            (value, terms), grad = self._value_and_grad(state.x, self._gradient_starts(generation))
             _, new_state = opt.adam_update(state, grad, self.adam_params)
             stats = dict(terms, best_candidate_loss=value, grad_norm=opt.global_norm(grad))
             return new_state, stats
+        grad = None
+        if c.method == "guided":
+            _, grad = self._value_and_grad(state.mean, self._gradient_starts(generation))
+            state = opt.guided_es_guide(state, grad)
         everyone, noise, starts = self._ask_fn(state, generation)
         result = self.objective.evaluate(everyone, starts, self.robot_sharding)
-        return self._tell_fn(state, everyone, noise, result)
+        return self._tell_fn(state, everyone, noise, result, grad)
 
     def _ask_fn(self, state: Any, generation: jax.Array) -> tuple[jax.Array, Any, Any]:
         """(the mean and the candidates (pop + 1, dim), ES noise or None, the robot starts)."""
@@ -248,20 +296,29 @@ class Tuner:
         starts = self._starts(k_env, c.seeds)
         if c.method == "cmaes":
             candidates, noise = opt.cmaes_ask(state, k_ask, self.cma_params), None
+        elif c.method == "guided":
+            candidates, noise = opt.guided_es_ask(state, k_ask, self.guided_params)
         else:
             candidates, noise = opt.es_ask(state, k_ask, self.es_params)
         return jnp.concatenate([self.solution(state)[None], candidates]), noise, starts
 
-    def _tell_fn(self, state: Any, everyone: jax.Array, noise: Any, result: dict) -> tuple[Any, dict]:
-        """The optimizer step from the candidates' mean terms `result` (`Objective.evaluate`)."""
+    def _tell_fn(
+        self, state: Any, everyone: jax.Array, noise: Any, result: dict, grad: Any = None
+    ) -> tuple[Any, dict]:
+        """The optimizer step from the candidates' mean terms `result` (`Objective.evaluate`);
+        `grad`: guided ES's pathwise gradient of this generation (reported as ``grad_norm``)."""
         fitness = result["loss"][1:]
         if self.config.method == "cmaes":
             new_state = opt.cmaes_tell(state, everyone[1:], fitness, self.cma_params)
+        elif self.config.method == "guided":
+            new_state = opt.guided_es_tell(state, noise, fitness, self.guided_params)
         else:
             new_state = opt.es_tell(state, noise, fitness, self.es_params)
         stats = {k: v[0] for k, v in result.items() if k != "loss_per_robot"}
         stats["best_candidate_loss"] = jnp.min(fitness)
         stats["sigma"] = new_state.sigma
+        if grad is not None:
+            stats["grad_norm"] = opt.global_norm(grad)
         return new_state, stats
 
     def _share_terms_fn(self, objective: Objective, u: jax.Array, starts: Any, rows: jax.Array) -> dict:
@@ -278,7 +335,11 @@ class Tuner:
         return scaleout.gather_share(self._share_terms(objective, u, starts, rows), robots)
 
     def _split_generation(self, state: Any, index: jax.Array) -> tuple[Any, dict]:
-        """One CMA-ES / ES generation over all processes (module docstring)."""
+        """One CMA-ES / ES / guided-ES generation over all processes (module docstring)."""
+        grad = None
+        if self.config.method == "guided":
+            grad = self._split_gradient(state, index)[2]
+            state = opt.guided_es_guide(state, grad)
         everyone, noise, starts = self._ask(state, index)
         pop, seeds = everyone.shape[0], self.config.seeds
         u = jnp.repeat(everyone, seeds, axis=0)
@@ -288,24 +349,27 @@ class Tuner:
         per_robot = {k: v.reshape(pop, seeds) for k, v in terms.items()}
         result = {k: jnp.asarray(v.mean(axis=1)) for k, v in per_robot.items()}
         result["loss_per_robot"] = jnp.asarray(per_robot["loss"])
-        return self._tell(state, everyone, noise, result)
+        return self._tell(state, everyone, noise, result, grad)
 
     def _grad_share_fn(self, state: Any, generation: jax.Array, rank: jax.Array) -> tuple:
         """This process's equal share of the gradient robots: (mean loss, mean terms, gradient)."""
-        key = jax.random.fold_in(jax.random.PRNGKey(self.config.seed), generation)
-        starts = self._starts(jax.random.split(key)[1], self.config.grad_seeds)
+        starts = self._gradient_starts(generation)
         per = self.config.grad_seeds // self.processes
         mine = jax.tree_util.tree_map(lambda x: jax.lax.dynamic_slice_in_dim(x, rank * per, per), starts)
-        (value, terms), grad = jax.value_and_grad(self.objective.mean_loss, has_aux=True)(state.x, mine, True)
+        (value, terms), grad = self._value_and_grad(self.solution(state), mine)
         return value, terms, grad
 
-    def _split_grad_step(self, state: Any, index: jax.Array) -> tuple[Any, dict]:
-        """One Adam step over all processes: the mean of the processes' equal shares."""
+    def _split_gradient(self, state: Any, index: jax.Array) -> tuple:
+        """(mean loss, mean terms, gradient) over all processes: the mean of their equal shares."""
         rank = jnp.asarray(scaleout.place().rank, jnp.int32)
         shares = scaleout.allgather(
             jax.tree_util.tree_map(lambda x: x[None], self._grad_share(state, index, rank))
         )
-        value, terms, grad = jax.tree_util.tree_map(lambda x: jnp.asarray(x.mean(axis=0)), shares)
+        return jax.tree_util.tree_map(lambda x: jnp.asarray(x.mean(axis=0)), shares)
+
+    def _split_grad_step(self, state: Any, index: jax.Array) -> tuple[Any, dict]:
+        """One Adam step over all processes: the mean of the processes' equal shares."""
+        value, terms, grad = self._split_gradient(state, index)
         _, new_state = opt.adam_update(state, grad, self.adam_params)
         return new_state, dict(terms, best_candidate_loss=value, grad_norm=opt.global_norm(grad))
 
@@ -365,13 +429,27 @@ class Tuner:
 
 
 # --- checkpoints ---------------------------------------------------------------------------------
-def save_checkpoint(run_dir: Path, tuner: Tuner, state: Any, generation: int, elapsed: float, history: list):
-    """Writes the optimizer state (exact, .npz), the history and the metadata of a run."""
+def save_checkpoint(
+    run_dir: Path,
+    tuner: Tuner,
+    state: Any,
+    generation: int,
+    elapsed: float,
+    history: list,
+    solutions: list[np.ndarray] | None = None,
+):
+    """Writes the optimizer state (exact, .npz), the history and the metadata of a run, and
+    `solutions`: the recommended u after each generation (``solutions.npy``, (generations, dim);
+    `solution_at` reads it for equal-wall-clock comparisons)."""
     run_dir.mkdir(parents=True, exist_ok=True)
     leaves = jax.tree_util.tree_leaves(state)
     tmp = run_dir / "state.tmp.npz"
     np.savez(tmp, *[np.asarray(x) for x in leaves])
     os.replace(tmp, run_dir / "state.npz")
+    if solutions is not None:
+        with open(run_dir / "solutions.tmp.npy", "wb") as f:
+            np.save(f, np.asarray(solutions, np.float64).reshape(len(solutions), -1))
+        os.replace(run_dir / "solutions.tmp.npy", run_dir / "solutions.npy")
     meta = {
         "schema": CHECKPOINT_SCHEMA,
         "config": to_dict(tuner.config),
@@ -408,6 +486,35 @@ def load_checkpoint(run_dir: Path) -> tuple[TuneConfig, dict, list, list[np.ndar
     with np.load(run_dir / "state.npz") as z:
         leaves = [z[f"arr_{i}"] for i in range(len(z.files))]
     return config, meta, history, leaves
+
+
+def load_solutions(run_dir: Path) -> list[np.ndarray]:
+    """The recommended u after each generation of a run (empty for a run saved before
+    ``solutions.npy`` was written)."""
+    path = run_dir / "solutions.npy"
+    return list(np.load(path)) if path.exists() else []
+
+
+def solution_at(run_dir: Path, minutes: float) -> tuple[np.ndarray | None, dict | None]:
+    """The solution a run recommended after `minutes` of its wall clock (compilation included):
+    that of the last generation finished by then, with its history record; (None, None) when no
+    generation had finished. This is what a budget of `minutes` would have returned, so one long
+    run gives the shorter budgets' results as well (the comparisons of docs/TUNING.md).
+
+    Raises:
+      ValueError: the run holds no per-generation solutions, or fewer than its history.
+    """
+    _, _, history, _ = load_checkpoint(run_dir)
+    solutions = load_solutions(run_dir)
+    if len(solutions) < len(history):
+        raise ValueError(
+            f"{run_dir}: {len(solutions)} per-generation solutions for {len(history)} generations; "
+            "the run was made before solutions.npy was kept"
+        )
+    done = [i for i, r in enumerate(history) if r["elapsed_seconds"] <= minutes * 60.0]
+    if not done:
+        return None, None
+    return solutions[done[-1]], history[done[-1]]
 
 
 def restore_state(tuner: Tuner, leaves: list[np.ndarray]) -> Any:
@@ -450,9 +557,11 @@ def run(
     """
     start = time.perf_counter()
     history: list[dict] = []
+    solutions: list[np.ndarray] = []
     elapsed_before = 0.0
     if resume:
         config, meta, history, leaves = scaleout.from_main(lambda: load_checkpoint(run_dir))
+        solutions = scaleout.from_main(lambda: load_solutions(run_dir))
     elif scaleout.from_main((run_dir / "meta.json").exists):
         raise ValueError(
             f"{run_dir} already holds a tuning run; continue it with --resume {run_dir} or choose "
@@ -485,7 +594,8 @@ def run(
         history.append(record)
         scaleout.check_identical(state, f"the optimizer state after generation {generation}")
         if main:
-            save_checkpoint(run_dir, tuner, state, generation, elapsed, history)
+            solutions.append(np.asarray(tuner.solution(state), np.float64))
+            save_checkpoint(run_dir, tuner, state, generation, elapsed, history, solutions)
         if writer is not None:
             for k, v in record.items():
                 if k != "generation" and math.isfinite(v):

@@ -107,6 +107,20 @@ def gradient_cost(
     return figures, programs["grad"]
 
 
+def grad_tuner(
+    robots: int | None = None, seconds: float | None = None, backward: str = "exact", seed: int = 0
+) -> Tuner:
+    """The `Tuner` of ``hexapod tune --method grad`` on its defaults, with `robots` per gradient
+    (``grad_seeds``), rollouts of `seconds`, `backward` and `seed` where given: the gradient the
+    benchmarks measure (cost here, direction in `gradient_quality`)."""
+    tune = TuneConfig(method="grad", backward=backward, seed=seed)
+    if robots is not None:
+        tune = dataclasses.replace(tune, grad_seeds=robots)
+    if seconds is not None:
+        tune = dataclasses.replace(tune, rollout=dataclasses.replace(tune.rollout, seconds=seconds))
+    return Tuner(tune)
+
+
 def run_gradient_benchmark(
     robots: int | None = None,
     seconds: float | None = None,
@@ -119,12 +133,8 @@ def run_gradient_benchmark(
     start, randomized robots): `robots` (default ``TuneConfig.grad_seeds``) of `seconds` each
     (default ``RolloutConfig.seconds``); `backward` is ``TuneConfig.backward`` (the smoothed
     contact's backward costs one more forward of the physics)."""
-    tune = TuneConfig(method="grad", backward=backward)
-    if robots is not None:
-        tune = dataclasses.replace(tune, grad_seeds=robots)
-    if seconds is not None:
-        tune = dataclasses.replace(tune, rollout=dataclasses.replace(tune.rollout, seconds=seconds))
-    tuner = Tuner(tune)  # the tuner's own simulator, objective and start point
+    tuner = grad_tuner(robots, seconds, backward)  # the tuner's own simulator, objective, start
+    tune = tuner.config
     rollout = tune.rollout
     key = jax.random.PRNGKey(tune.seed)
     starts = jax.jit(lambda k: initial_states(tuner.sim, k, tune.grad_seeds, rollout.randomize))(key)

@@ -20,7 +20,6 @@ softer contact's of `params.ContactSmoothing`, `engine_mjx.with_smoothed_backwar
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import time
 from typing import Any
@@ -29,8 +28,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from hexapod_mjx.benchmarks.gradient import grad_tuner
 from hexapod_mjx.training.objective import initial_states
-from hexapod_mjx.training.tune import BACKWARDS, TuneConfig, Tuner
+from hexapod_mjx.training.tune import BACKWARDS, Tuner
 
 CHUNK = 8  # ES candidates per compiled call (times the robots: 128 rollouts at 16 robots)
 
@@ -39,11 +39,6 @@ def cosine(a: np.ndarray, b: np.ndarray) -> float:
     """a . b / (|a| |b|); NaN if either is zero."""
     norm = float(np.linalg.norm(a) * np.linalg.norm(b))
     return float(np.dot(a, b) / norm) if norm > 0 else float("nan")
-
-
-def _tuner(backward: str, robots: int, seconds: float, seed: int) -> Tuner:
-    tune = TuneConfig(method="grad", backward=backward, grad_seeds=robots, seed=seed)
-    return Tuner(dataclasses.replace(tune, rollout=dataclasses.replace(tune.rollout, seconds=seconds)))
 
 
 def es_gradient(tuner: Tuner, u: jax.Array, starts: Any, pairs: int, sigma: float, key: jax.Array):
@@ -81,7 +76,7 @@ def gradient_quality(
     rows = []
     most = max(robots)
     for horizon in seconds:
-        reference = _tuner("exact", most, horizon, seed)
+        reference = grad_tuner(most, horizon, "exact", seed)
         key_starts, key_es = jax.random.split(jax.random.PRNGKey(seed))
         starts = jax.jit(lambda k, t=reference: initial_states(t.sim, k, most, t.config.rollout.randomize))(
             key_starts
@@ -93,7 +88,7 @@ def gradient_quality(
         es_s = time.perf_counter() - start
         for backward in BACKWARDS:
             for k in robots:
-                tuner = _tuner(backward, k, horizon, seed)
+                tuner = grad_tuner(k, horizon, backward, seed)
                 first = jax.tree_util.tree_map(lambda x, k=k: x[:k], starts)
                 log(f"{horizon:g} s: {backward} gradient on {k} robots (compiling)")
                 start = time.perf_counter()

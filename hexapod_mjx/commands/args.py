@@ -59,6 +59,11 @@ def positive_float_arg(text: str) -> float:
     return _float_arg(text, lambda v: v > 0, "> 0")
 
 
+def positive_floats_arg(text: str) -> tuple[float, ...]:
+    """Comma-separated finite numbers > 0 (rollout lengths, budgets in minutes)."""
+    return tuple(positive_float_arg(part) for part in text.split(","))
+
+
 def nonnegative_float_arg(text: str) -> float:
     """Parses a finite number >= 0."""
     return _float_arg(text, lambda v: v >= 0, ">= 0")
@@ -136,6 +141,22 @@ def refuse(command: str, message: Any) -> int:
     if scaleout.is_main():
         print(f"hexapod {command}: {message}", file=sys.stderr)
     return 2
+
+
+def rollout_seconds_error(option: str, seconds: tuple[float, ...]) -> str | None:
+    """The one-line refusal of a rollout length outside `RolloutConfig`'s bounds (``--seconds``
+    of bench-gradients, ``--grad-seconds`` of bench), or None; checked before minutes of
+    benchmarks. The import is inside, so building the parser stays JAX-free."""
+    import dataclasses
+
+    from hexapod_mjx.training.objective import RolloutConfig
+
+    for value in seconds:
+        try:
+            dataclasses.replace(RolloutConfig(), seconds=value)
+        except ValueError as e:
+            return f"{option}: {e}"
+    return None
 
 
 def write_json_result(result: Any, path: str | None) -> None:

@@ -23,6 +23,7 @@ from hexapod_mjx.commands.args import (
     positive_float_arg,
     positive_int_arg,
     refuse,
+    rollout_seconds_error,
     write_json_result,
 )
 from hexapod_mjx.params import HexapodParams
@@ -89,15 +90,9 @@ def run(args: argparse.Namespace) -> int:
         options["batch_sizes"] = args.batch_sizes
     if args.seconds is not None:
         options["seconds"] = args.seconds
-    if args.grad_seconds is not None:
-        import dataclasses
-
-        from hexapod_mjx.training.objective import RolloutConfig
-
-        try:  # its bounds, checked before the minutes of physics benchmarks
-            dataclasses.replace(RolloutConfig(), seconds=args.grad_seconds)
-        except ValueError as e:
-            return refuse("bench", f"--grad-seconds: {e}")
+    grad_seconds = () if args.grad_seconds is None else (args.grad_seconds,)
+    if error := rollout_seconds_error("--grad-seconds", grad_seconds):
+        return refuse("bench", error)
     if args.no_grad and (
         args.grad_seconds is not None or args.grad_robots is not None or args.grad_backward != "exact"
     ):

@@ -14,22 +14,19 @@ import sys
 from hexapod_mjx.commands.args import (
     batch_sizes_arg,
     positive_float_arg,
+    positive_floats_arg,
     ranged_arg,
     refuse,
+    rollout_seconds_error,
     write_json_result,
 )
-
-
-def _seconds_arg(text: str) -> tuple[float, ...]:
-    """Comma-separated rollout lengths, each a finite number > 0 (RolloutConfig checks the rest)."""
-    return tuple(positive_float_arg(part) for part in text.split(","))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``hexapod bench-gradients``."""
     parser.add_argument(
         "--seconds",
-        type=_seconds_arg,
+        type=positive_floats_arg,
         default=(2.0, 4.0),
         metavar="S,S,...",
         help="rollout lengths (default 2,4)",
@@ -60,15 +57,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import dataclasses
-
-    from hexapod_mjx.training.objective import RolloutConfig
-
-    for seconds in args.seconds:
-        try:  # its bounds, checked before the minutes of rollouts
-            dataclasses.replace(RolloutConfig(), seconds=seconds)
-        except ValueError as e:
-            return refuse("bench-gradients", f"--seconds: {e}")
+    if error := rollout_seconds_error("--seconds", args.seconds):
+        return refuse("bench-gradients", error)
     with contextlib.redirect_stdout(sys.stderr):  # stdout carries only the JSON
         from hexapod_mjx.benchmarks.gradient_quality import gradient_quality
 

@@ -59,18 +59,35 @@ def weight_arg(text: str) -> tuple[str, float]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``hexapod tune``."""
-    parser.add_argument("--method", choices=("cmaes", "es", "grad"), default="cmaes")
+    parser.add_argument(
+        "--method",
+        choices=("cmaes", "es", "grad", "guided"),
+        default="cmaes",
+        help="guided: OpenAI-ES whose samples lean towards the pathwise gradient (guided ES)",
+    )
     parser.add_argument("--budget-minutes", type=positive_float_arg, default=10.0, metavar="M")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--generations", type=int, default=0, metavar="N", help="stop after N (0: budget)")
-    parser.add_argument("--population", type=int, default=None, metavar="N", help="candidates (cmaes, es)")
+    parser.add_argument("--population", type=int, default=None, metavar="N", help="candidates (cmaes, es, guided)")
     parser.add_argument("--seeds", type=int, default=None, metavar="N", help="robots per candidate")
-    parser.add_argument("--grad-seeds", type=int, default=None, metavar="N", help="robots per step (grad)")
+    parser.add_argument(
+        "--grad-seeds", type=int, default=None, metavar="N", help="robots per gradient (grad, guided)"
+    )
+    parser.add_argument(
+        "--guide-alpha",
+        type=finite_float_arg,
+        default=None,
+        metavar="A",
+        help="guided: share of the sampling variance in the full space (0-1; 1 is plain ES)",
+    )
+    parser.add_argument(
+        "--guide-subspace", type=int, default=None, metavar="K", help="guided: recent gradients leaned on"
+    )
     parser.add_argument(
         "--backward",
         choices=("exact", "smoothed"),
         default="exact",
-        help="grad: differentiate the real contact (exact) or a softer one at the same states "
+        help="grad, guided: differentiate the real contact (exact) or a softer one at the same states "
         "(smoothed: params.ContactSmoothing; the rollout itself stays the real model)",
     )
     parser.add_argument("--rollout-seconds", type=positive_float_arg, default=None, metavar="S")
@@ -113,7 +130,7 @@ def config_from_args(args: argparse.Namespace):
         engine=args.engine,
         backward=args.backward,
     )
-    for name in ("population", "seeds", "grad_seeds"):
+    for name in ("population", "seeds", "grad_seeds", "guide_alpha", "guide_subspace"):
         if getattr(args, name) is not None:
             fields[name] = getattr(args, name)
     if args.weight:
