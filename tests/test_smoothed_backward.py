@@ -118,3 +118,24 @@ def test_the_es_reference_of_a_quadratic_is_its_gradient():
     assert cosine(whole, exact) > 0.98
     assert cosine(half_a, exact) > 0.95 and cosine(half_b, exact) > 0.95
     assert np.isnan(cosine(np.zeros(6), exact))
+
+
+def test_the_true_gradients_cosine_follows_from_the_halves_agreement(tmp_path):
+    """`true_gradient_cosine`: with halves g + n1 and g + n2 (independent noise, 2,000 dimensions)
+    the whole (g + (n1 + n2) / 2) is at sqrt(2h / (1 + h)) to g, h the halves' cosine; the figure
+    of a result draws."""
+    from hexapod_mjx.benchmarks.gradient_quality import cosine, plot_gradient_quality, true_gradient_cosine
+
+    rng = np.random.default_rng(0)
+    g = rng.normal(size=2000)
+    for noise in (0.5, 1.0, 2.0):
+        n1, n2 = noise * rng.normal(size=(2, 2000))
+        h = cosine(g + n1, g + n2)
+        assert true_gradient_cosine(h) == pytest.approx(cosine(g + (n1 + n2) / 2, g), abs=0.02)
+    rows = [
+        {"seconds": 2.0, "robots": 4, "backward": "exact", "cosine_to_es": 0.1},
+        {"seconds": 4.0, "robots": 4, "backward": "exact", "cosine_to_es": 0.2},
+        {"seconds": 2.0, "robots": 4, "backward": "es_reference", "es_half_cosine": 0.3},
+    ]
+    plot_gradient_quality({"rows": rows, "dimension": 19, "pairs": 8, "sigma": 0.1}, str(tmp_path / "q.png"))
+    assert (tmp_path / "q.png").stat().st_size > 1000

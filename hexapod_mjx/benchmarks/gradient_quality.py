@@ -3,6 +3,7 @@ the cosine between the gradient ``hexapod tune --method grad`` steps on and a la
 evolution-strategies estimate of the gradient of the same objective smoothed in expectation.
 
     hexapod bench-gradients [--seconds 2,4] [--robots 4,16] [--pairs 64] [--sigma 0.1] [--json FILE]
+        [--plot FILE.png]           (or --from-json FILE: plot a stored result, measure nothing)
 
 For each rollout length: `robots` (the largest of ``--robots``) randomized robot starts; the
 reference is the antithetic ES estimate of the gradient of J(u) = E_eps L(u + sigma eps) at the
@@ -118,3 +119,59 @@ def gradient_quality(
             }
         )
     return {"pairs": pairs, "sigma": sigma, "seed": seed, "dimension": int(u.shape[0]), "rows": rows}
+
+
+def true_gradient_cosine(half_cosine: float) -> float:
+    """The cosine the whole ES reference has to the true smoothed gradient, from the cosine h
+    between its two halves: each half is the truth plus independent noise, so
+    h = |g|^2 / (|g|^2 + s^2) and the whole (noise s^2 / 2) is at sqrt(2 h / (1 + h)) to g.
+    A gradient equal to the truth would read about this against the reference."""
+    h = max(half_cosine, 0.0)
+    return float(np.sqrt(2.0 * h / (1.0 + h)))
+
+
+def plot_gradient_quality(result: dict[str, Any], path: str, dpi: int = 100) -> None:
+    """The cosine of each pathwise gradient to the ES reference against the rollout length, one
+    line per backward and robot count, with what the true gradient would read
+    (`true_gradient_cosine`) and the +-1 standard deviation band of a random direction
+    (1 / sqrt(dimension)); written to `path` (.png, .svg, .pdf)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = result["rows"]
+    fig, ax = plt.subplots(figsize=(7, 4.2), constrained_layout=True)
+    random_sd = 1.0 / np.sqrt(result["dimension"])
+    ax.axhspan(
+        -random_sd, random_sd, color="0.85", label=f"random direction, +-1 sd (1/sqrt({result['dimension']}))"
+    )
+    reference = [r for r in rows if r["backward"] == "es_reference"]
+    ax.plot(
+        [r["seconds"] for r in reference],
+        [true_gradient_cosine(r["es_half_cosine"]) for r in reference],
+        "k--",
+        marker="s",
+        label="the true gradient would read (from the reference's half-cosine)",
+    )
+    curves = sorted({(r["backward"], r["robots"]) for r in rows if r["backward"] != "es_reference"})
+    for i, (backward, robots) in enumerate(curves):
+        line = sorted(
+            (r["seconds"], r["cosine_to_es"])
+            for r in rows
+            if (r["backward"], r["robots"]) == (backward, robots)
+        )
+        ax.plot(
+            *zip(*line, strict=True), marker="o", color=f"C{i}", label=f"{backward} backward, {robots} robots"
+        )
+    ax.axhline(0.0, color="k", lw=0.5)
+    ax.set_xlabel("rollout length (s)")
+    ax.set_ylabel("cosine to the ES reference")
+    ax.set_ylim(-1.0, 1.0)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower left")
+    ax.set_title(
+        f"pathwise gradients vs ES ({result['pairs']} pairs, sigma {result['sigma']:g}) at the thesis u"
+    )
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)

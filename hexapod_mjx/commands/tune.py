@@ -68,7 +68,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--budget-minutes", type=positive_float_arg, default=10.0, metavar="M")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--generations", type=int, default=0, metavar="N", help="stop after N (0: budget)")
-    parser.add_argument("--population", type=int, default=None, metavar="N", help="candidates (cmaes, es, guided)")
+    parser.add_argument(
+        "--population", type=int, default=None, metavar="N", help="candidates (cmaes, es, guided)"
+    )
     parser.add_argument("--seeds", type=int, default=None, metavar="N", help="robots per candidate")
     parser.add_argument(
         "--grad-seeds", type=int, default=None, metavar="N", help="robots per gradient (grad, guided)"

@@ -45,6 +45,11 @@ CASES = [
     (["bench", "--no-grad", "--grad-backward", "smoothed"], "--no-grad goes without"),
     (["bench-gradients", "--seconds", "0.5"], "--seconds: RolloutConfig.settle_seconds = 1.0 s"),
     (["bench-gradients", "--pairs", "1"], "--pairs: 1: allowed range 2 to 4096"),
+    (["bench-gradients", "--from-json", "{d}/missing.json"], "--from-json only redraws"),
+    (
+        ["bench-gradients", "--from-json", "{d}/broken.json", "--plot", "{d}/q.png"],
+        "not a bench-gradients result",
+    ),
     (["tune", "--backward", "smoothed"], "TuneConfig.backward = 'smoothed' shapes gradients"),
     (["tune", "--method", "guided", "--guide-alpha", "2"], "TuneConfig.guide_alpha = 2.0"),
     (["tune-table", "{d}/missing"], "no meta.json there; not a tuning run"),
