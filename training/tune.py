@@ -211,6 +211,7 @@ class Tuner:
         self._tell = jax.jit(self._tell_fn)
         self._share_terms = jax.jit(self._share_terms_fn, static_argnums=(0,))
         self._grad_share = jax.jit(self._grad_share_fn)
+        self._heldout_programs: dict[RolloutConfig, tuple[Objective, Callable]] = {}
 
     # --- optimizer ---------------------------------------------------------------------------
     @property
@@ -402,7 +403,10 @@ class Tuner:
         name -> {term: mean, ``<term>_std``, falls, the worst robot's peak tilt and current-limit
         fraction, the robots whose peak tilt left the thesis's 0.05 rad band}."""
         rollout = dataclasses.replace(self.config.rollout, seconds=seconds, settle_seconds=settle_seconds)
-        objective = Objective(self.sim, self.space, self.config.weights, rollout)
+        if rollout not in self._heldout_programs:  # one compile per rollout, however many calls
+            objective = Objective(self.sim, self.space, self.config.weights, rollout)
+            self._heldout_programs[rollout] = (objective, jax.jit(objective.robot_terms))
+        objective, robot_terms = self._heldout_programs[rollout]
         names = list(candidates)
         u = jnp.stack([jnp.asarray(candidates[n], self.sim.dtype) for n in names])
         starts = initial_states(self.sim, jax.random.PRNGKey(key), robots, rollout.randomize)
@@ -410,7 +414,7 @@ class Tuner:
         tiled = jax.tree_util.tree_map(lambda x: jnp.tile(x, (pop,) + (1,) * (x.ndim - 1)), starts)
         u_all = jnp.repeat(u, robots, axis=0)
         if self.processes == 1:
-            terms = jax.jit(objective.robot_terms)(u_all, tiled)
+            terms = robot_terms(u_all, tiled)
         else:
             terms = self.split_terms(objective, u_all, tiled)
         out = {}
