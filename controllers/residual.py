@@ -9,6 +9,8 @@ runtime (`hexapod_mjx.runtime`), written against an array namespace ``xp`` with 
 * `residual_from_action`: a residual-task action in [-1, 1] (36,) as a `walking.Residual`, foot
   offsets (18, times ``foot_offset_scale`` m) then motor currents (18, times ``current_scale`` A);
 * `sanitize_action`: an action as applied in training, in the gymnasium front end and deployed;
+* `disturbance_gate`: the share of the action applied given the sensed tilt and tilt rate (0 on an
+  undisturbed walk, so the base controller walks alone; 1 once a disturbance is sensed);
 * `policy_correction`: a trained policy in the loop, from the readings to the residual (the NumPy
   runtime, its compiled ticks and the evaluation's rollouts all call it).
 """
@@ -16,6 +18,7 @@ runtime (`hexapod_mjx.runtime`), written against an array namespace ``xp`` with 
 from __future__ import annotations
 
 from collections.abc import Callable
+from itertools import accumulate
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -35,6 +38,11 @@ OBSERVATION_LAYOUT: tuple[tuple[str, int], ...] = (
     ("command", 3),
     ("last_action", 2 * C.NUM_JOINTS),
 )
+# where each slice lies in the flat observation
+_ENDS = tuple(accumulate(size for _, size in OBSERVATION_LAYOUT))
+OBSERVATION_SLICES: dict[str, slice] = {
+    name: slice(end - size, end) for (name, size), end in zip(OBSERVATION_LAYOUT, _ENDS, strict=True)
+}
 # unit of each observation slice (angles relative to the home pose; command vx, vy, yaw rate)
 OBSERVATION_UNITS: tuple[tuple[str, str], ...] = (
     ("gyro", "rad/s"),
@@ -96,6 +104,9 @@ def sensed_observation(
     )
 
 
+NO_GATE = (0.0, 0.0)  # a `disturbance_gate` band (on, full) that always applies the whole action
+
+
 class ResidualScales(NamedTuple):
     """How a residual-task action in [-1, 1] maps to the controller: the one type of the residual
     action scales, with the one default of each. The env's task (`envs.task.TaskParams`
@@ -110,11 +121,16 @@ class ResidualScales(NamedTuple):
         limit, the value the shipped policy was trained and exported with).
       gain: the share of the trained residual applied, in (0, 1] (`sanitize_action`): 1 as
         trained; less to trade the policy's robustness gain for the base's economy.
+      gate_tilt: (on, full) rad of sensed tilt, max(|roll|, |pitch|), at which
+        `disturbance_gate` starts to apply the action and applies all of it; (0, 0): always all.
+      gate_rate: (on, full) rad/s of sensed tilt rate, max(|gyro x|, |gyro y|), likewise.
     """
 
     foot_offset: float = 0.04
     current: float = 0.5
     gain: float = 1.0
+    gate_tilt: tuple[float, float] = NO_GATE
+    gate_rate: tuple[float, float] = NO_GATE
 
 
 DEFAULT_SCALES = ResidualScales()
@@ -180,6 +196,30 @@ def sanitize_action(
     raise ValueError(f"sanitize_action: mode {mode!r}; allowed: {', '.join(ACTION_MODES)}")
 
 
+def _ramp(signal: Any, band: tuple[float, float], xp: Any) -> Any:
+    """0 below band[0], 1 from band[1] on, linear between; a band with on == full is a step at on
+    (so (0, 0) is 1 for every signal >= 0)."""
+    on, full = band
+    if full > on:
+        return xp.clip((signal - on) / (full - on), 0.0, 1.0)
+    return xp.where(signal >= on, 1.0, 0.0)
+
+
+def disturbance_gate(
+    gyro: Any, roll_pitch: Any, gate_tilt: tuple[float, float], gate_rate: tuple[float, float], xp: Any = np
+) -> Any:
+    """The share of a residual action applied (...,) in [0, 1], from the sensed IMU (gyro (..., 3)
+    rad/s, roll_pitch (..., 2) rad): the larger of a ramp on the tilt max(|roll|, |pitch|) over
+    `gate_tilt` and one on the tilt rate max(|gyro x|, |gyro y|) over `gate_rate` (bands (on,
+    full); `ResidualScales`). With bands above what an undisturbed walk senses, the gate is 0
+    there and the base controller walks alone, exactly; a push tilts the torso through the gate
+    within about 0.1 s (docs/TRAINING.md, run 8). Both bands (0, 0): 1, the ungated residual.
+    The yaw rate is left out: it is commanded."""
+    tilt = xp.max(xp.abs(roll_pitch), axis=-1)
+    rate = xp.max(xp.abs(gyro[..., :2]), axis=-1)
+    return xp.maximum(_ramp(tilt, gate_tilt, xp), _ramp(rate, gate_rate, xp))
+
+
 def policy_correction(
     policy: Callable[[Any], Any],
     *,
@@ -199,6 +239,8 @@ def policy_correction(
     foot_offset_scale: Any,
     current_scale: Any,
     residual_gain: Any,
+    gate_tilt: tuple[float, float],
+    gate_rate: tuple[float, float],
     xp: Any = np,
 ) -> tuple[Residual, Any, Any]:
     """One tick of a residual policy on one robot's readings: (residual, action, clipped).
@@ -206,8 +248,10 @@ def policy_correction(
     The policy (observation -> raw action) sees `sensed_observation` of the encoder angles
     relative to the home pose and their finite-difference rates against the previous tick's
     readings (over `dt`), gyro, roll/pitch, the gait phase, the `command` (vx, vy, yaw rate) and its
-    last action. Its action as deployed (`sanitize_action`, scaled by `residual_gain`) is weighted
-    by `fade` (the runtime's fade-in; 1 elsewhere) and scaled by `residual_from_action`.
+    last action. Its action as deployed (`sanitize_action`, scaled by `residual_gain`, times
+    `disturbance_gate` of this tick's gyro and roll/pitch over `gate_tilt` and `gate_rate`, as the
+    training env applies it) is weighted by `fade` (the runtime's fade-in; 1 elsewhere) and scaled
+    by `residual_from_action`; the gated action is the next tick's last action.
     """
     observation = sensed_observation(
         gyro=gyro,
@@ -222,4 +266,5 @@ def policy_correction(
         xp=xp,
     )
     action, _, clipped = sanitize_action(policy(observation), "deploy", residual_gain, xp)
+    action = disturbance_gate(gyro, roll_pitch, gate_tilt, gate_rate, xp) * action
     return residual_from_action(fade * action, foot_offset_scale, current_scale), action, clipped

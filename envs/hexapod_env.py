@@ -15,7 +15,10 @@ Tasks (`TaskParams.task`):
 * ``residual`` (36 actions in [-1, 1]): the thesis walking controller runs as the base and the
   action adds a `walking.Residual`: foot-target offsets (18, times ``foot_offset_scale``) and
   motor currents (18, times ``current_scale``). A zero action reproduces the base controller
-  exactly (tests/test_envs.py).
+  exactly (tests/test_envs.py). With a gate (`TaskParams.gate_tilt`, ``gate_rate``) the action
+  applied, scored and observed as the last action is the policy's times
+  `residual.disturbance_gate` of the sensed gyro and roll/pitch it observed, as the runtime
+  applies it (`residual.policy_correction`).
 * ``plain`` (18 actions): joint reference offsets from the home pose (times ``joint_scale``),
   tracked by the thesis joint controllers (Table 7.1); no gait or body control.
 
@@ -48,13 +51,15 @@ FLAG_METRICS = ("action_nonfinite", "action_clipped")
 # (m/s), mechanical motor power sum |tau phi'| (W), the electrical power drawn (W,
 # `actuator.power_drawn`: the reward's electrical_power term, the cost of transport's numerator),
 # and the command tracking errors the reward's tracking terms see: |v_xy - v_cmd| in the body
-# frame (m/s) and |yaw rate - yaw rate command| (rad/s, world frame).
+# frame (m/s) and |yaw rate - yaw rate command| (rad/s, world frame); and the share of the
+# action applied (`residual.disturbance_gate`; 1 without a gate).
 QUANTITY_METRICS = (
     "speed",
     "power_w",
     "electrical_power_w",
     "velocity_tracking_error_mps",
     "yaw_rate_tracking_error_radps",
+    "residual_gate",
 )
 
 
@@ -169,6 +174,12 @@ class HexapodEnv(Env):
     def _transition(self, state: State, action: jax.Array) -> State:
         t = self.task
         action, nonfinite, clipped = residual.sanitize_action(action.astype(self.dtype), "train", xp=jnp)
+        gate = jnp.asarray(1.0, self.dtype)
+        if t.gated:  # the share the sensed disturbance lets through, from the readings the policy saw
+            sensed = state.obs["state"]
+            gyro, roll_pitch = (sensed[residual.OBSERVATION_SLICES[n]] for n in ("gyro", "roll_pitch"))
+            gate = residual.disturbance_gate(gyro, roll_pitch, t.gate_tilt, t.gate_rate, jnp)
+            action = gate * action
         info = dict(state.info)
         rng, k_cmd, k_dir, k_mag, k_push = jax.random.split(info["rng"], 5)
         # command resampling
@@ -235,6 +246,7 @@ class HexapodEnv(Env):
             quantities["velocity_body"] - info["command"][:2]
         )
         metrics["yaw_rate_tracking_error_radps"] = jnp.abs(quantities["yaw_rate"] - info["command"][2])
+        metrics["residual_gate"] = gate
         info.update(
             last_action=action,
             prev_joint=r.joint_angle,

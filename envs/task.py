@@ -112,6 +112,23 @@ class TaskParams(Validated):
         source="chosen",
         why="residual current at |action| = 1 (`residual.ResidualScales`: 10 % of the 5 A limit)",
     )
+    gate_tilt: tuple[float, float] = param(
+        residual.NO_GATE,
+        unit="rad",
+        lo=0.0,
+        hi=1.0,
+        source="chosen",
+        why="residual task: (on, full) sensed tilt max(|roll|, |pitch|) over which the action's "
+        "share rises from 0 to 1 (`residual.disturbance_gate`); (0, 0) with gate_rate (0, 0): no gate",
+    )
+    gate_rate: tuple[float, float] = param(
+        residual.NO_GATE,
+        unit="rad/s",
+        lo=0.0,
+        hi=20.0,
+        source="chosen",
+        why="residual task: (on, full) sensed tilt rate max(|gyro x|, |gyro y|), likewise",
+    )
     joint_scale: float = param(
         0.5, unit="rad", lo=0.0, lo_open=True, source="chosen", why="plain task: joint reference offset at 1"
     )
@@ -141,19 +158,31 @@ class TaskParams(Validated):
     rewards: RewardScales = dataclasses.field(default_factory=RewardScales)
 
     def _check_relations(self) -> None:
-        for name in ("vx_range", "vy_range", "yaw_rate_range", "push_interval"):
+        for name in ("vx_range", "vy_range", "yaw_rate_range", "push_interval", "gate_tilt", "gate_rate"):
             lo, hi = getattr(self, name)
             if not lo <= hi:
                 raise ValueError(f"TaskParams.{name} = {(lo, hi)!r}; allowed: low <= high")
+        if self.task != "residual" and self.gated:
+            raise ValueError(
+                f"TaskParams.gate_tilt = {self.gate_tilt!r}, gate_rate = {self.gate_rate!r} with task "
+                f"{self.task!r}; allowed: a gate on the residual task only ((0, 0) otherwise)"
+            )
 
     @property
     def action_size(self) -> int:
         """36 for the residual task (18 foot-offset + 18 current channels), 18 for the plain one."""
         return 36 if self.task == "residual" else 18
 
+    @property
+    def gated(self) -> bool:
+        """Whether `residual.disturbance_gate` can hold the action back (a band other than (0, 0))."""
+        return (tuple(self.gate_tilt), tuple(self.gate_rate)) != (residual.NO_GATE, residual.NO_GATE)
+
     def residual_scales(self, gain: float = 1.0) -> residual.ResidualScales:
-        """The residual action scales of this task (`residual.ResidualScales`), at `gain`."""
-        return residual.ResidualScales(self.foot_offset_scale, self.current_scale, gain)
+        """The residual action scales and gate of this task (`residual.ResidualScales`), at `gain`."""
+        return residual.ResidualScales(
+            self.foot_offset_scale, self.current_scale, gain, tuple(self.gate_tilt), tuple(self.gate_rate)
+        )
 
 
 def rotate_to_body(vector_world: jax.Array, yaw: jax.Array, xp: Any = jnp) -> jax.Array:

@@ -19,6 +19,8 @@ deterministic actions (as deployed, at a residual gain: `deployed`) and once wit
 
 Only robots still in their first episode count (a robot that fell is reset by the env and
 leaves the statistics), and the first ``settle_seconds`` are skipped. Each scenario also reports
+``residual_gate_mean`` (the mean share of the action the policy's disturbance gate let through
+over the scored robot-steps, `residual.disturbance_gate`: 1 without a gate),
 ``scored_robot_steps`` (the robot-steps the tracking sums cover: with none, the tracking RMS is
 NaN, not 0) and ``time_outs`` (episodes ended by the time limit inside the window: 0 unless the
 window is longer than the task's episode or the env's episode counters are wrong; `compare`
@@ -70,7 +72,7 @@ def rollout(
     obs = env.get_observations()
     alive = np.ones(n, dtype=bool)
     zeros = torch.zeros(n, env.num_actions)
-    sq_v = sq_w = count = 0.0
+    sq_v = sq_w = gate = count = 0.0
     energy = np.zeros(n)
     time_outs = 0
     steps = int(round(seconds / dt))
@@ -87,6 +89,7 @@ def rollout(
                 scored = alive & ~fell
                 sq_v += float(np.sum(scored * m["velocity_tracking_error_mps"] ** 2))
                 sq_w += float(np.sum(scored * m["yaw_rate_tracking_error_radps"] ** 2))
+                gate += float(np.sum(scored * m["residual_gate"]))
                 count += float(scored.sum())
                 energy += scored * m["electrical_power_w"] * dt
             time_outs += int(timed_out.sum())
@@ -106,6 +109,7 @@ def rollout(
         "velocity_tracking_rms": float(np.sqrt(sq_v / count)) if count else float("nan"),
         "yaw_rate_tracking_rms": float(np.sqrt(sq_w / count)) if count else float("nan"),
         "cost_of_transport": float(cot),
+        "residual_gate_mean": gate / count if count else float("nan"),
         "robots": float(n),
         "seconds": seconds,
         "scored_robot_steps": count,

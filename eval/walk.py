@@ -138,6 +138,8 @@ def policy_step(
         foot_offset_scale=policy.scales.foot_offset,
         current_scale=policy.scales.current,
         residual_gain=policy.scales.gain,
+        gate_tilt=policy.scales.gate_tilt,
+        gate_rate=policy.scales.gate_rate,
         xp=xp,
     )
     return correction, (joint, motor, action)

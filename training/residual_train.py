@@ -63,11 +63,13 @@ HISTORY = "history.json"
 
 def task_params(cfg: TrainConfig) -> TaskParams:
     """The residual task of a run: the env defaults with the run's pushes, time limit, residual
-    current scale and reward scales."""
+    current scale, disturbance gate and reward scales."""
     return TaskParams(
         push_force=cfg.push_force,
         episode_seconds=cfg.episode_seconds,
         current_scale=cfg.current_scale,
+        gate_tilt=cfg.gate_tilt,
+        gate_rate=cfg.gate_rate,
         rewards=cfg.rewards,
     )
 

@@ -169,6 +169,8 @@ def tick_function(
                 foot_offset_scale=scales.foot_offset,
                 current_scale=scales.current,
                 residual_gain=scales.gain,
+                gate_tilt=scales.gate_tilt,
+                gate_rate=scales.gate_rate,
                 xp=jnp,
             )
         meas = walking.Measurements(

@@ -51,7 +51,7 @@ from hexapod_mjx.runtime.native_tick import parameters_sha256
 from hexapod_mjx.runtime.safety import SafetyLimits
 
 FORMAT = "hexapod-mjx runtime bundle"
-SCHEMA = 2  # 2: the policy's residual_gain
+SCHEMA = 3  # 2: the policy's residual_gain; 3: its disturbance gate (gate_tilt, gate_rate)
 MANIFEST = "manifest.json"
 CONTROLLER = "controller.json"
 INTERFACE = "interface.json"
@@ -63,18 +63,37 @@ PACKAGE = "hexapod-mjx"
 
 def policy_scales_of(doc: dict[str, Any]) -> residual.ResidualScales:
     """The `residual.ResidualScales` of a policy description (`policy_interface`'s keys: the bundle's
-    interface or a policy's training metadata); a missing ``residual_gain`` is 1 (metadata
-    written before it existed). Values are returned as found; `check_policy_scales` checks them."""
+    interface or a policy's training metadata); a missing ``residual_gain`` is 1 and a missing
+    ``gate_tilt`` or ``gate_rate`` is `residual.NO_GATE` (metadata written before they existed).
+    Values are returned as found (a gate band as a tuple when it is a list); `check_policy_scales`
+    checks them."""
     scale_of = {a.get("name"): a.get("scale") for a in doc.get("action", []) if isinstance(a, dict)}
+    gate = {}
+    for name in ("gate_tilt", "gate_rate"):
+        band = doc.get(name, residual.NO_GATE)
+        gate[name] = tuple(band) if isinstance(band, list) else band
     return residual.ResidualScales(
-        scale_of.get("foot_offset"), scale_of.get("current"), doc.get("residual_gain", 1.0)
+        scale_of.get("foot_offset"), scale_of.get("current"), doc.get("residual_gain", 1.0), **gate
     )
 
 
 def check_policy_scales(scales: residual.ResidualScales, where: str) -> None:
-    """Raises ValueError naming the field unless the scales are finite numbers >= 0 and the gain
-    is in (0, 1]."""
+    """Raises ValueError naming the field unless the scales are finite numbers >= 0, the gain
+    is in (0, 1] and each gate band is two finite numbers 0 <= on <= full."""
     for name, value in scales._asdict().items():
+        if name in ("gate_tilt", "gate_rate"):
+            ok = (
+                isinstance(value, tuple)
+                and len(value) == 2
+                and all(not isinstance(v, bool) and isinstance(v, (int, float)) for v in value)
+                and all(math.isfinite(v) for v in value)
+                and 0.0 <= value[0] <= value[1]
+            )
+            if not ok:
+                raise ValueError(
+                    f"{where}: policy {name!r} = {value!r}; allowed: [on, full] with 0 <= on <= full, finite"
+                )
+            continue
         number = not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
         if name == "gain":
             if not number or not 0.0 < value <= 1.0:
@@ -156,6 +175,8 @@ def policy_interface(input_name: str, output_name: str, scales: residual.Residua
         ],
         "action_size": sum(s for _, s, _ in residual.ACTION_LAYOUT),
         "residual_gain": scales.gain,
+        "gate_tilt": list(scales.gate_tilt),
+        "gate_rate": list(scales.gate_rate),
     }
 
 

@@ -167,6 +167,8 @@ class RuntimeController:
             foot_offset_scale=scales.foot_offset,
             current_scale=scales.current,
             residual_gain=scales.gain,
+            gate_tilt=scales.gate_tilt,
+            gate_rate=scales.gate_rate,
         )
         self.action[:], self.action_clipped = action, bool(clipped)
         return correction

@@ -135,6 +135,8 @@ def test_residual_gain_scales_the_action_applied_and_fed_back():
         fade=1.0,
         foot_offset_scale=SCALES.foot_offset,
         current_scale=SCALES.current,
+        gate_tilt=residual.NO_GATE,
+        gate_rate=residual.NO_GATE,
     )
     full, action_1, clipped_1 = residual.policy_correction(lambda obs: raw, residual_gain=1.0, **readings)
     part, action_g, clipped_g = residual.policy_correction(lambda obs: raw, residual_gain=0.6, **readings)
