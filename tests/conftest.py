@@ -136,12 +136,16 @@ def hexapod_process():
         proc.wait()
 
 
+GATE = ((0.002, 0.01), (0.05, 0.3))  # export_thesis's gate bands: tilt (rad), tilt rate (rad/s)
+
+
 @pytest.fixture(scope="session")
 def export_thesis():
     """Exports the thesis controller's bundle to `root`/bundle and loads it: `export_thesis(root,
     policy_hidden=None, native_tick=False)`. With `policy_hidden`, a random residual MLP of those
     hidden sizes (`random_policy_onnx`, written to `root`/policy.onnx) rides along at action scales
-    0.02 m and 0.3 A and residual gain 0.7; with `native_tick`, tick.c."""
+    0.02 m and 0.3 A, residual gain 0.7 and a disturbance gate narrow enough (`GATE`) to be
+    partly open on most walking ticks; with `native_tick`, tick.c."""
     from hexapod_mjx.controllers import config
     from hexapod_mjx.controllers.residual import ResidualScales
     from hexapod_mjx.export.bundle import export_bundle
@@ -154,7 +158,7 @@ def export_thesis():
 
             policy = dict(
                 policy_onnx=random_policy_onnx(root / "policy.onnx", hidden=policy_hidden),
-                policy_scales=ResidualScales(0.02, 0.3, gain=0.7),
+                policy_scales=ResidualScales(0.02, 0.3, gain=0.7, gate_tilt=GATE[0], gate_rate=GATE[1]),
             )
         path = export_bundle(root / "bundle", config.thesis_controller(), native_tick=native_tick, **policy)
         return B.load_bundle(path)
@@ -247,8 +251,12 @@ class TickParity:
         walking = recorded["stage"] == Stage.WALK
         assert walking.sum() == self.TICKS - 380 and np.array_equal(replayed["stage"], recorded["stage"])
         assert np.abs(recorded["controller_current"][walking]).max() > 0.5  # a walk, not zeros
-        if bundle.policy is not None:  # the policy acted, faded in
+        if bundle.policy is not None:  # the policy acted, faded in, through a gate partly open
+            from hexapod_mjx.controllers.residual import disturbance_gate
+
             assert np.abs(recorded["action"][walking]).max() > 0.01
+            gate = disturbance_gate(recorded["gyro"][walking], recorded["roll_pitch"][walking], *GATE)
+            assert ((gate > 0) & (gate < 1)).mean() > 0.2, np.percentile(gate, [10, 50, 90])
         for field in self.COMPARED:
             difference = np.abs(replayed[field] - recorded[field]).max()
             assert difference < self.TOLERANCE_A, (field, difference)

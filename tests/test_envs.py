@@ -232,6 +232,46 @@ def test_pushes_commands_and_action_flags(env):
         pushy.step(s0, jnp.zeros(5))
 
 
+def test_the_gate_scales_the_applied_action_by_what_the_policy_saw():
+    """A gated residual task, pushed hard and often, with a constant action: each step applies
+    (and records as the last action) the action times the gate of the sensed gyro and roll/pitch
+    in the observation the action was chosen on, the gate's definition written out here; where
+    the gate is shut the step is `step_base`'s bit for bit."""
+    bands = ((0.004, 0.02), (0.1, 0.6))
+    gated = HexapodEnv(
+        dataclasses.replace(
+            STRAIGHT, push_force=120.0, push_interval=(0.1, 0.1), gate_tilt=bands[0], gate_rate=bands[1]
+        )
+    )
+    step, step_base = jax.jit(gated.step), jax.jit(gated.step_base)
+    s = jax.jit(gated.reset)(jax.random.PRNGKey(4))
+    action = jnp.full(gated.action_size, 0.6)
+    gates, shut_checked = [], False
+    for _ in range(80):
+        sensed = np.asarray(s.obs["state"], np.float64)
+        tilt, rate = np.abs(sensed[3:5]).max(), np.abs(sensed[0:2]).max()
+        ramps = [
+            (tilt - bands[0][0]) / (bands[0][1] - bands[0][0]),
+            (rate - bands[1][0]) / (bands[1][1] - bands[1][0]),
+        ]
+        expected = float(np.clip(max(ramps), 0.0, 1.0))
+        new = step(s, action)
+        assert abs(float(new.metrics["residual_gate"]) - expected) < 1e-5
+        np.testing.assert_allclose(np.asarray(new.info["last_action"]), 0.6 * expected, atol=1e-6)
+        if expected == 0.0 and not shut_checked:
+            base = step_base(s)
+            assert np.array_equal(new.pipeline_state.data.qpos, base.pipeline_state.data.qpos)
+            shut_checked = True
+        gates.append(expected)
+        s = new
+    gates = np.array(gates)
+    assert shut_checked and (gates == 1.0).any() and ((gates > 0) & (gates < 1)).any()
+    with pytest.raises(ValueError, match="a gate on the residual task only"):
+        task.TaskParams(task="plain", gate_tilt=(0.01, 0.02))
+    with pytest.raises(ValueError, match=r"TaskParams.gate_rate = \(2.0, 1.0\); allowed: low <= high"):
+        task.TaskParams(gate_rate=(2.0, 1.0))
+
+
 def test_a_fall_terminates():
     """A 400 N shove topples the robot: `terminated`, not truncated (truncation: see the steps test)."""
     shove = HexapodEnv(

@@ -16,7 +16,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from hexapod_mjx.controllers import config
+from hexapod_mjx.controllers import config, residual
 from hexapod_mjx.envs.randomize import RandomizationParams
 from hexapod_mjx.runtime import bundle
 from hexapod_mjx.training import residual_export, residual_train
@@ -120,6 +120,22 @@ def test_run_stops_at_max_iterations_checkpoints_and_refuses_to_overwrite(env, t
     assert "names its base only as 'checkpoints/tuned_gait.json'" in capsys.readouterr().err
 
 
+def test_a_run_gate_reaches_the_task_and_the_policy_interface():
+    """`TrainConfig.gate_tilt`/`gate_rate` are the task's gate and the exported interface's,
+    read back by the runtime as they were written."""
+    cfg = dataclasses.replace(CFG, gate_tilt=(0.03, 0.07), gate_rate=(1.0, 2.0))
+    task = residual_train.task_params(cfg)
+    assert task.gated and not residual_train.task_params(CFG).gated
+    scales = task.residual_scales(0.9)
+    assert scales == residual.ResidualScales(
+        task.foot_offset_scale, task.current_scale, 0.9, (0.03, 0.07), (1.0, 2.0)
+    )
+    doc = json.loads(json.dumps(bundle.policy_interface("obs", "actions", scales)))
+    assert doc["gate_tilt"] == [0.03, 0.07] and bundle.policy_scales_of(doc) == scales
+    with pytest.raises(ValueError, match=r"TrainConfig.gate_rate = \(2.0, 1.0\); allowed: on <= full"):
+        dataclasses.replace(CFG, gate_rate=(2.0, 1.0))
+
+
 def test_export_onnx_equals_torch_on_recorded_observations(env, tmp_path):
     trainer = residual_train.Trainer(CFG, tmp_path / "run", env)
     trainer.learn(3)
@@ -143,7 +159,8 @@ def test_export_onnx_equals_torch_on_recorded_observations(env, tmp_path):
     task = residual_train.task_params(CFG)
     assert doc["observation_size"] == 118 and doc["action_size"] == 36
     assert [a["scale"] for a in doc["action"]] == [task.foot_offset_scale, task.current_scale]
-    assert bundle.policy_scales_of(doc) == (task.foot_offset_scale, task.current_scale, 0.8)
+    ungated = (residual.NO_GATE, residual.NO_GATE)
+    assert bundle.policy_scales_of(doc) == (task.foot_offset_scale, task.current_scale, 0.8, *ungated)
     assert doc["control_dt"] == 0.004 and len(doc["joint_order"]) == len(doc["motor_order"]) == 18
     assert doc["export_check"]["max_abs_error"] <= residual_export.EXPORT_TOLERANCE
     assert config.parse_controller_document(doc["base_controller"]).controller == trainer.base.controller

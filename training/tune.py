@@ -95,7 +95,12 @@ class TuneConfig(Validated):
         0.05, unit="-", lo=0.0, lo_open=True, source="chosen", why="Adam step on u (es, grad)"
     )
     grad_seeds: int = param(
-        16, unit="-", lo=1, hi=4096, source="chosen", why="robots per gradient step (grad)"
+        16,
+        unit="-",
+        lo=1,
+        hi=4096,
+        source="chosen",
+        why="robots per gradient step (grad; guided: per surrogate gradient)",
     )
     guide_alpha: float = param(
         0.5,
@@ -478,7 +483,7 @@ def load_checkpoint(run_dir: Path) -> tuple[TuneConfig, dict, list, list[np.ndar
     """
     meta_path = run_dir / "meta.json"
     if not meta_path.exists():
-        raise ValueError(f"--resume {run_dir}: no meta.json there; not a tuning checkpoint")
+        raise ValueError(f"{run_dir}: no meta.json there; not a tuning checkpoint")
     meta = json.loads(meta_path.read_text())
     if meta.get("schema") != CHECKPOINT_SCHEMA:
         raise ValueError(

@@ -179,7 +179,7 @@ def run(args: argparse.Namespace) -> int:
             try:
                 config = scaleout.from_main(lambda: tune.load_checkpoint(run_dir))[0]
             except (ValueError, OSError) as e:  # no run there, or one this version cannot read
-                return refuse("tune", e)
+                return refuse("tune", f"--resume {e}")
         else:
             try:
                 config = config_from_args(args)

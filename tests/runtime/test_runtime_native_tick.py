@@ -157,8 +157,10 @@ def test_weights_read_as_float32_give_the_same_bits(parity_runs, monkeypatch):
     home = np.concatenate([bundle.interface["home_joint_angle"], bundle.interface["home_motor_angle"]])
     for _ in range(50):
         readings = home + rng.normal(0.0, 0.05, 36)
+        imu = rng.normal(0.0, 0.3, 3), rng.normal(0.0, 0.01, 2)  # the policy's gate partly open
         for tick in ticks:
             tick.inputs[:36] = readings
+            tick.input["gyro"][:], tick.input["roll_pitch"][:] = imu
             tick.input["previous_joint"][:], tick.input["previous_motor"][:] = home[:18], home[18:]
             tick.input["command_progress"][0] = tick.input["residual_fade"][0] = 1.0
             tick.step()
