@@ -236,14 +236,14 @@ def test_the_gate_scales_the_applied_action_by_what_the_policy_saw():
     """A gated residual task, pushed hard and often, with a constant action: each step applies
     (and records as the last action) the action times the gate of the sensed gyro and roll/pitch
     in the observation the action was chosen on, the gate's definition written out here; where
-    the gate is shut the step is `step_base`'s bit for bit."""
+    the gate is shut the step is a zero action's (`step_base`'s bit for bit: the test above)."""
     bands = ((0.004, 0.02), (0.1, 0.6))
     gated = HexapodEnv(
         dataclasses.replace(
             STRAIGHT, push_force=120.0, push_interval=(0.1, 0.1), gate_tilt=bands[0], gate_rate=bands[1]
         )
     )
-    step, step_base = jax.jit(gated.step), jax.jit(gated.step_base)
+    step = jax.jit(gated.step)
     s = jax.jit(gated.reset)(jax.random.PRNGKey(4))
     action = jnp.full(gated.action_size, 0.6)
     gates, shut_checked = [], False
@@ -259,7 +259,7 @@ def test_the_gate_scales_the_applied_action_by_what_the_policy_saw():
         assert abs(float(new.metrics["residual_gate"]) - expected) < 1e-5
         np.testing.assert_allclose(np.asarray(new.info["last_action"]), 0.6 * expected, atol=1e-6)
         if expected == 0.0 and not shut_checked:
-            base = step_base(s)
+            base = step(s, jnp.zeros(gated.action_size))
             assert np.array_equal(new.pipeline_state.data.qpos, base.pipeline_state.data.qpos)
             shut_checked = True
         gates.append(expected)

@@ -47,6 +47,7 @@ from rsl_rl.runners import OnPolicyRunner
 
 from hexapod_mjx import provenance, scaleout
 from hexapod_mjx.controllers import config as controller_config
+from hexapod_mjx.controllers import residual
 from hexapod_mjx.envs.hexapod_env import HexapodEnv
 from hexapod_mjx.envs.randomize import RandomizationParams
 from hexapod_mjx.envs.rsl_rl_env import RslRlVecEnv
@@ -487,8 +488,10 @@ def stored_run(run_dir: str | Path) -> StoredRun:
     meta = json.loads(meta_path.read_text())
     # a run from before the engine setting stepped MJX: it resumes on MJX; one from before
     # slopes and terrain trained on the level plane with `RandomizationParams`' other defaults;
-    # one of 2026-12-24 (638f392 to 8a01219) held the two slope settings beside the others
-    config = {"engine": "mjx", "terrain": to_dict(TerrainParams()), **meta["config"]}
+    # one of 2026-12-24 (638f392 to 8a01219) held the two slope settings beside the others; one
+    # from before the disturbance gate (3ea898e) applied its whole action: no gate
+    no_gate = {"gate_tilt": list(residual.NO_GATE), "gate_rate": list(residual.NO_GATE)}
+    config = {"engine": "mjx", "terrain": to_dict(TerrainParams()), **no_gate, **meta["config"]}
     if "randomization" not in config:
         slopes = {k: config.pop(k) for k in ("slope", "sloped_fraction") if k in config}
         config["randomization"] = {**to_dict(RandomizationParams()), **slopes}
