@@ -18,13 +18,14 @@ runtime (`hexapod_mjx.runtime`), written against an array namespace ``xp`` with 
 from __future__ import annotations
 
 from collections.abc import Callable
-from itertools import accumulate
 from typing import Any, NamedTuple
 
 import numpy as np
 
 from hexapod_mjx import constants as C
 from hexapod_mjx.controllers.walking import Residual
+from hexapod_mjx.layout import layout_slices
+from hexapod_mjx.params import param
 
 # (name, size) of each slice of the sensed observation, in order (the residual task's 36 actions).
 OBSERVATION_LAYOUT: tuple[tuple[str, int], ...] = (
@@ -39,10 +40,7 @@ OBSERVATION_LAYOUT: tuple[tuple[str, int], ...] = (
     ("last_action", 2 * C.NUM_JOINTS),
 )
 # where each slice lies in the flat observation
-_ENDS = tuple(accumulate(size for _, size in OBSERVATION_LAYOUT))
-OBSERVATION_SLICES: dict[str, slice] = {
-    name: slice(end - size, end) for (name, size), end in zip(OBSERVATION_LAYOUT, _ENDS, strict=True)
-}
+OBSERVATION_SLICES: dict[str, slice] = layout_slices(OBSERVATION_LAYOUT)
 # unit of each observation slice (angles relative to the home pose; command vx, vy, yaw rate)
 OBSERVATION_UNITS: tuple[tuple[str, str], ...] = (
     ("gyro", "rad/s"),
@@ -105,6 +103,28 @@ def sensed_observation(
 
 
 NO_GATE = (0.0, 0.0)  # a `disturbance_gate` band (on, full) that always applies the whole action
+# unit and largest value of each `disturbance_gate` band (the sensed tilt, the sensed tilt rate)
+GATE_BANDS: dict[str, tuple[str, float]] = {"gate_tilt": ("rad", 1.0), "gate_rate": ("rad/s", 20.0)}
+
+
+def gate_band_param(name: str, why: str) -> Any:
+    """The parameter field of the `disturbance_gate` band `name` (``gate_tilt`` or ``gate_rate``,
+    `GATE_BANDS`): (on, full), each in [0, its largest value], `NO_GATE` by default. The env's
+    task and the training run declare their bands with it; `check_gate_band` checks on <= full."""
+    unit, hi = GATE_BANDS[name]
+    return param(NO_GATE, unit=unit, lo=0.0, hi=hi, source="chosen", why=why)
+
+
+def check_gate_band(label: str, band: Any) -> None:
+    """Raises ValueError naming `label` unless `band` is two finite numbers 0 <= on <= full (the
+    one check of a gate band: the task, the training run and a policy's bundle)."""
+    try:  # numbers, NumPy and concrete JAX scalars included; no bools or strings
+        values = [float(v) for v in band if not isinstance(v, (bool, str, bytes))]
+    except (TypeError, ValueError):
+        values = []
+    pair = isinstance(band, (tuple, list)) and len(band) == len(values) == 2
+    if not (pair and all(np.isfinite(values)) and 0.0 <= values[0] <= values[1]):
+        raise ValueError(f"{label} = {band!r}; allowed: (on, full) with 0 <= on <= full, finite")
 
 
 class ResidualScales(NamedTuple):

@@ -112,22 +112,13 @@ class TaskParams(Validated):
         source="chosen",
         why="residual current at |action| = 1 (`residual.ResidualScales`: 10 % of the 5 A limit)",
     )
-    gate_tilt: tuple[float, float] = param(
-        residual.NO_GATE,
-        unit="rad",
-        lo=0.0,
-        hi=1.0,
-        source="chosen",
+    gate_tilt: tuple[float, float] = residual.gate_band_param(
+        "gate_tilt",
         why="residual task: (on, full) sensed tilt max(|roll|, |pitch|) over which the action's "
         "share rises from 0 to 1 (`residual.disturbance_gate`); (0, 0) with gate_rate (0, 0): no gate",
     )
-    gate_rate: tuple[float, float] = param(
-        residual.NO_GATE,
-        unit="rad/s",
-        lo=0.0,
-        hi=20.0,
-        source="chosen",
-        why="residual task: (on, full) sensed tilt rate max(|gyro x|, |gyro y|), likewise",
+    gate_rate: tuple[float, float] = residual.gate_band_param(
+        "gate_rate", why="residual task: (on, full) sensed tilt rate max(|gyro x|, |gyro y|), likewise"
     )
     joint_scale: float = param(
         0.5, unit="rad", lo=0.0, lo_open=True, source="chosen", why="plain task: joint reference offset at 1"
@@ -158,10 +149,12 @@ class TaskParams(Validated):
     rewards: RewardScales = dataclasses.field(default_factory=RewardScales)
 
     def _check_relations(self) -> None:
-        for name in ("vx_range", "vy_range", "yaw_rate_range", "push_interval", "gate_tilt", "gate_rate"):
+        for name in ("vx_range", "vy_range", "yaw_rate_range", "push_interval"):
             lo, hi = getattr(self, name)
             if not lo <= hi:
                 raise ValueError(f"TaskParams.{name} = {(lo, hi)!r}; allowed: low <= high")
+        for name in residual.GATE_BANDS:
+            residual.check_gate_band(f"TaskParams.{name}", tuple(getattr(self, name)))
         if self.task != "residual" and self.gated:
             raise ValueError(
                 f"TaskParams.gate_tilt = {self.gate_tilt!r}, gate_rate = {self.gate_rate!r} with task "

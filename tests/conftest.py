@@ -15,8 +15,18 @@ import pathlib
 import subprocess
 import sys
 
-import jax
-import pytest
+# XLA's CPU backend without its MLIR fusion emitters (`--xla_cpu_use_fusion_emitters=false`: the
+# elemental emitters), before JAX starts its backend; the suite's subprocesses inherit it. The
+# suite is compile-bound and the fusion emitters are most of the compile (openxla/xla#41173 is
+# a report of their cost): measured on the 2-core CI machine (2026-12-25, one core, cold, the
+# residual env's reset and step at batch 2): 40 + 49 s -> 17 + 28 s at the suite's level below,
+# 57 + 89 s -> 31 + 40 s at the full level, for 27-32 % slower programs (200 steps). The
+# commands keep XLA's defaults.
+SUITE_XLA_FLAGS = "--xla_cpu_use_fusion_emitters=false"
+os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {SUITE_XLA_FLAGS}".strip()
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
 
 FLOAT32_RUN = os.environ.get("HEXAPOD_FLOAT32_TESTS") == "1"
 collect_ignore = [] if FLOAT32_RUN else ["float32"]
@@ -68,19 +78,23 @@ def xla_optimization_level(request):
 # in a file, which left the single 200-s test of test_float32_suite.py for the end). Files are
 # handed out as workers become free, so the wall time is closest to half the total when the
 # longest files go first (longest-processing-time-first scheduling).
-# The order: the slowest files of the suite on the 2-core CI machine (--durations, 2026-12-18,
-# at the optimization levels above).
+# The order: the slowest files of the suite on the 2-core CI machine (--durations, 2026-12-25,
+# at the optimization levels and the XLA flag above; seconds of one worker).
 SLOWEST_FILES_FIRST = (
-    "test_envs.py",
-    "test_walking.py",
-    "test_gradients.py",
-    "test_tune.py",
-    "test_float32_suite.py",
-    "test_eval_report.py",
-    "test_cli.py",
-    "test_sim.py",
-    "test_residual_train.py",
-    "test_gym_env.py",
+    "test_envs.py",  # 324
+    "test_gradients.py",  # 253
+    "test_eval_report.py",  # 250
+    "test_cli.py",  # 205
+    "test_walking.py",  # 165
+    "test_float32_suite.py",  # 136
+    "test_scaleout.py",  # 107
+    "test_gym_env.py",  # 104
+    "test_sim.py",  # 92
+    "test_tune.py",  # 87
+    "test_smoothed_backward.py",  # 83
+    "test_rsl_rl_env.py",  # 71
+    "test_residual_train.py",  # 64
+    "test_engine_mujoco.py",  # 62
 )
 
 

@@ -268,7 +268,9 @@ def test_the_gate_scales_the_applied_action_by_what_the_policy_saw():
     assert shut_checked and (gates == 1.0).any() and ((gates > 0) & (gates < 1)).any()
     with pytest.raises(ValueError, match="a gate on the residual task only"):
         task.TaskParams(task="plain", gate_tilt=(0.01, 0.02))
-    with pytest.raises(ValueError, match=r"TaskParams.gate_rate = \(2.0, 1.0\); allowed: low <= high"):
+    with pytest.raises(
+        ValueError, match=r"TaskParams.gate_rate = \(2.0, 1.0\); allowed: \(on, full\) with 0 <= on <= full"
+    ):
         task.TaskParams(gate_rate=(2.0, 1.0))
 
 

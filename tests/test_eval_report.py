@@ -38,17 +38,20 @@ FIGURES = (
 )
 
 
-def _quick_eval(out: pathlib.Path, processes: int) -> subprocess.CompletedProcess:
-    """`hexapod --processes N eval --quick`: the thesis controller, the shipped residual policy
-    (skipped when none is shipped) and the runtime (when it imports). The tuned gait runs the
-    thesis controller's code path and compiled programs, so it is left out to save its run time."""
+def _quick_eval(
+    out: pathlib.Path, processes: int, controllers: str = "thesis,residual,runtime"
+) -> subprocess.CompletedProcess:
+    """`hexapod --processes N eval --quick`: by default the thesis controller, the shipped
+    residual policy (skipped when none is shipped) and the runtime (when it imports). The tuned
+    gait runs the thesis controller's code path and compiled programs, so it is left out to save
+    its run time."""
     env = {  # without MUJOCO_GL: the command sets it for its processes before mujoco loads
         **{k: v for k, v in os.environ.items() if k != "MUJOCO_GL"},
         "JAX_COMPILATION_CACHE_DIR": CACHE,
         "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "1",
     }
     command = [sys.executable, "-m", "hexapod_mjx.cli", "--processes", str(processes), "eval", "--quick"]
-    command += ["--controllers", "thesis,residual,runtime", "--out", str(out)]
+    command += ["--controllers", controllers, "--out", str(out)]
     return subprocess.run(command, env=env, capture_output=True, text=True, timeout=900)
 
 
@@ -128,18 +131,22 @@ def test_quick_report_writes_metrics_for_every_scenario(quick_report):
 
 
 def test_two_processes_write_the_one_process_metrics_once(quick_report, tmp_path):
-    """``hexapod --processes 2 eval --quick``: the controllers dealt out to the two processes
-    (thesis and runtime to process 0, residual to process 1), each running its whole battery,
-    the results gathered; process 0 logs and writes the report: the one-process run's metrics,
-    bit for bit (the same batches: the same compiled programs)."""
+    """``hexapod --processes 2 eval --quick --controllers residual,runtime``: the controllers
+    dealt out to the two processes (residual to process 0, runtime to process 1), each running
+    its whole battery, the results gathered; process 0 logs and writes the report: the
+    one-process run's metrics of those controllers, bit for bit (the same batches: the same
+    compiled programs). The thesis controller is left out (its battery would double the run);
+    the residual's battery runs the policy in the thesis controller's loop."""
     out = tmp_path / "report"
-    run = _quick_eval(out, 2)
+    run = _quick_eval(out, 2, "residual,runtime")
     assert run.returncode == 0, run.stderr[-3000:]
     paths = json.loads(run.stdout)
     assert paths["markdown"] == str(out / "report.md")  # process 0's document
     assert paths["notes"] == [] and (out / "walk.gif").stat().st_size > 1000  # rendered there too
     assert len(re.findall(r"\[eval\] report in", run.stderr)) == 1
     one = json.loads((quick_report[0] / "metrics.json").read_text())
+    one = {name: metrics for name, metrics in one.items() if name in ("residual", "runtime")}
+    assert len(one) == 2  # a controller for each process (the shipped policy; the runtime imports)
     two = json.loads((out / "metrics.json").read_text())
     assert list(two) == list(one) and two == one
     assert json.loads((out / "run.json").read_text())["evaluated"] == list(one)

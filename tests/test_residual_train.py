@@ -132,7 +132,9 @@ def test_a_run_gate_reaches_the_task_and_the_policy_interface():
     )
     doc = json.loads(json.dumps(bundle.policy_interface("obs", "actions", scales)))
     assert doc["gate_tilt"] == [0.03, 0.07] and bundle.policy_scales_of(doc) == scales
-    with pytest.raises(ValueError, match=r"TrainConfig.gate_rate = \(2.0, 1.0\); allowed: on <= full"):
+    with pytest.raises(
+        ValueError, match=r"TrainConfig.gate_rate = \(2.0, 1.0\); allowed: \(on, full\) with 0 <= on <= full"
+    ):
         dataclasses.replace(CFG, gate_rate=(2.0, 1.0))
 
 

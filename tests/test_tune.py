@@ -228,7 +228,8 @@ def test_robots_sharded_over_two_devices_give_the_one_device_result():
     """XLA_FLAGS=--xla_force_host_platform_device_count=2: the generation with the robots split
     over both CPU devices equals the one-device generation (float64: in float32 the partitioned
     program's different fusion leaves 1e-4 relative round-off after 0.3 s of contact dynamics)."""
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2"  # conftest's too
+    env = {**os.environ, "XLA_FLAGS": flags.strip()}
     cache = str(jax.config.jax_compilation_cache_dir)
     out = subprocess.run(
         [sys.executable, "-c", _SHARDED, cache], env=env, capture_output=True, text=True, timeout=900

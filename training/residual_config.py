@@ -102,22 +102,13 @@ class TrainConfig(Validated):
         why="residual motor current at |action| = 1 (`TaskParams.current_scale`; the one default, "
         "`residual.ResidualScales`: 10 % of the 5 A limit)",
     )
-    gate_tilt: tuple[float, float] = param(
-        residual.NO_GATE,
-        unit="rad",
-        lo=0.0,
-        hi=1.0,
-        source="chosen",
+    gate_tilt: tuple[float, float] = residual.gate_band_param(
+        "gate_tilt",
         why="the residual's disturbance gate on the sensed tilt, (on, full) (`TaskParams.gate_tilt`, "
         "`residual.disturbance_gate`); (0, 0) and gate_rate (0, 0): no gate, the residual always applies",
     )
-    gate_rate: tuple[float, float] = param(
-        residual.NO_GATE,
-        unit="rad/s",
-        lo=0.0,
-        hi=20.0,
-        source="chosen",
-        why="the gate on the sensed tilt rate, (on, full) (`TaskParams.gate_rate`)",
+    gate_rate: tuple[float, float] = residual.gate_band_param(
+        "gate_rate", why="the gate on the sensed tilt rate, (on, full) (`TaskParams.gate_rate`)"
     )
     promote_fall_rate: float = param(
         0.5,
@@ -178,10 +169,8 @@ class TrainConfig(Validated):
                 f"TrainConfig.num_mini_batches = {self.num_mini_batches}; allowed: a divisor of "
                 f"num_envs x num_steps_per_env = {self.num_envs * self.num_steps_per_env}"
             )
-        for name in ("gate_tilt", "gate_rate"):
-            on, full = getattr(self, name)
-            if not on <= full:
-                raise ValueError(f"TrainConfig.{name} = {(on, full)!r}; allowed: on <= full")
+        for name in residual.GATE_BANDS:
+            residual.check_gate_band(f"TrainConfig.{name}", tuple(getattr(self, name)))
         for name in ("actor_hidden", "critic_hidden"):
             widths = getattr(self, name)
             if not widths or any(isinstance(w, bool) or not isinstance(w, int) for w in widths):

@@ -28,13 +28,12 @@ import numpy as np
 
 from hexapod_mjx import constants as C
 from hexapod_mjx.export import c_codegen, xla_tick
+from hexapod_mjx.layout import layout_size, layout_slices
 from hexapod_mjx.runtime import hardware, safety
 from hexapod_mjx.runtime.native_tick import (
     GUARD_LAYOUT,
     INPUT_LAYOUT,
     OUTPUT_LAYOUT,
-    layout_size,
-    layout_slices,
 )
 
 

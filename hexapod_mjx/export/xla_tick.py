@@ -56,11 +56,10 @@ from jax.flatten_util import ravel_pytree
 
 from hexapod_mjx import constants as C
 from hexapod_mjx.controllers import gait, residual, walking
+from hexapod_mjx.layout import layout_size, layout_slices
 from hexapod_mjx.runtime.native_tick import (  # the packed layouts and buffers, shared with native
     INPUT_LAYOUT,
     TickBuffers,
-    layout_size,
-    layout_slices,
 )
 from hexapod_mjx.runtime.policy import PolicyOp, apply_ops
 

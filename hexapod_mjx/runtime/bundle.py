@@ -81,18 +81,8 @@ def check_policy_scales(scales: residual.ResidualScales, where: str) -> None:
     """Raises ValueError naming the field unless the scales are finite numbers >= 0, the gain
     is in (0, 1] and each gate band is two finite numbers 0 <= on <= full."""
     for name, value in scales._asdict().items():
-        if name in ("gate_tilt", "gate_rate"):
-            ok = (
-                isinstance(value, tuple)
-                and len(value) == 2
-                and all(not isinstance(v, bool) and isinstance(v, (int, float)) for v in value)
-                and all(math.isfinite(v) for v in value)
-                and 0.0 <= value[0] <= value[1]
-            )
-            if not ok:
-                raise ValueError(
-                    f"{where}: policy {name!r} = {value!r}; allowed: [on, full] with 0 <= on <= full, finite"
-                )
+        if name in residual.GATE_BANDS:
+            residual.check_gate_band(f"{where}: policy {name!r}", value)
             continue
         number = not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
         if name == "gain":

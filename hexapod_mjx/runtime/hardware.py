@@ -24,6 +24,7 @@ import numpy as np
 
 from hexapod_mjx import constants as C
 from hexapod_mjx import sensors
+from hexapod_mjx.layout import layout_size, layout_slices
 from hexapod_mjx.params import HexapodParams
 
 SENSOR_ARRAYS = ("joint_counts", "motor_counts", "gyro", "accelerometer", "roll_pitch", "base_truth")
@@ -37,7 +38,7 @@ READINGS_LAYOUT: tuple[tuple[str, int], ...] = (
     ("gyro", 3),
     ("roll_pitch", 2),
 )
-READINGS_SIZE = sum(size for _, size in READINGS_LAYOUT)
+READINGS_SIZE = layout_size(READINGS_LAYOUT)
 
 
 class Readings(NamedTuple):
@@ -57,11 +58,7 @@ def readings_views(packed: np.ndarray) -> Readings:
             f"packed readings: shape {packed.shape}, dtype {packed.dtype}; allowed: a contiguous "
             f"float64 vector of {READINGS_SIZE}"
         )
-    parts, start = [], 0
-    for _, size in READINGS_LAYOUT:
-        parts.append(packed[start : start + size])
-        start += size
-    return Readings(*parts)
+    return Readings(*(packed[part] for part in layout_slices(READINGS_LAYOUT).values()))
 
 
 @dataclass

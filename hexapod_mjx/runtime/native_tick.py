@@ -38,6 +38,7 @@ import numpy as np
 
 from hexapod_mjx import constants as C
 from hexapod_mjx.controllers import walking
+from hexapod_mjx.layout import layout_size, layout_slices
 from hexapod_mjx.runtime.hardware import READINGS_LAYOUT, READINGS_SIZE, readings_views
 
 FLAGS = ("-std=c99", "-O2", "-fno-fast-math", "-ffp-contract=off", "-shared", "-fPIC")
@@ -75,20 +76,6 @@ GUARD_LAYOUT: tuple[tuple[str, int], ...] = (
     ("sensor_margin", 1),  # `safety.sensor_margin` of the readings (<= 0: every sensor check passes)
     ("current_peak", 1),  # max |current| (<= the current limit: no clamp)
 )
-
-
-def layout_slices(layout: tuple[tuple[str, int], ...]) -> dict[str, slice]:
-    """The slice of each named part of a packed vector."""
-    slices, start = {}, 0
-    for name, size in layout:
-        slices[name] = slice(start, start + size)
-        start += size
-    return slices
-
-
-def layout_size(layout: tuple[tuple[str, int], ...]) -> int:
-    """Length of a packed vector."""
-    return sum(size for _, size in layout)
 
 
 def info_views(out: dict[str, np.ndarray]) -> walking.TickInfo:

@@ -1,13 +1,20 @@
 """Every ``hexapod`` command refuses bad arguments and files the same way: exit status 2 and one
 line that names what is wrong on stderr (argparse adds its usage lines above its own), never a
-traceback. Each case is refused before any compilation or simulation, so the file is quick."""
+traceback. Each case is refused before any compilation or simulation, so the file is quick.
+
+The cases run `hexapod_mjx.cli.main` in this process (what the console script calls: a fresh
+interpreter per case imported JAX, MuJoCo and torch again, 5-25 s each on the 2-core CI machine);
+one case runs the console script's module in its own process, for the process's exit status."""
 
 from __future__ import annotations
 
 import json
+import os
 
+import jax
 import pytest
 
+from hexapod_mjx import cli
 from hexapod_mjx.cli import COMMANDS
 
 
@@ -90,15 +97,53 @@ def test_every_command_has_a_refusal_case():
     assert {c.name for c in COMMANDS} == {argv[0] for argv, _ in CASES}
 
 
+JAX_SETTINGS = ("jax_enable_compilation_cache", "jax_compilation_cache_dir")
+
+
+@pytest.fixture()
+def main_in_process(capfd):
+    """`cli.main(argv)` here: (exit status, stderr) with the file descriptors captured (what a C
+    library writes too); the environment variables and JAX settings a command sets before its
+    work (`environment`, `startup.start_jax`) are put back afterwards, for the tests that follow
+    in this worker."""
+    environ = dict(os.environ)
+    settings = {name: getattr(jax.config, name) for name in JAX_SETTINGS}
+
+    def run(argv: list[str]) -> tuple[int, str]:
+        capfd.readouterr()
+        try:
+            status = cli.main(argv)
+        except SystemExit as e:  # argparse's refusals
+            status = e.code
+        return status, capfd.readouterr().err
+
+    yield run
+    os.environ.clear()
+    os.environ.update(environ)
+    for name, value in settings.items():
+        jax.config.update(name, value)
+
+
+def assert_refused(status: int, stderr: str, argv: list[str], message: str) -> None:
+    assert status == 2, (status, stderr[-2000:])
+    assert "Traceback" not in stderr, stderr[-2000:]
+    last = stderr.strip().splitlines()[-1]
+    assert message in last, stderr
+    assert last.startswith(f"hexapod {argv[0]}"), last
+
+
 @pytest.mark.parametrize(("argv", "message"), CASES, ids=[" ".join(a) for a, _ in CASES])
-def test_bad_input_is_one_line_and_exit_status_2(files, argv, message, hexapod):
+def test_bad_input_is_one_line_and_exit_status_2(files, argv, message, main_in_process):
+    argv = [a.format(d=files) for a in argv]
+    assert_refused(*main_in_process(argv), argv, message.format(d=files))
+
+
+@pytest.mark.parametrize("command", ["walk --speed nan", "tune --resume {d}/missing"])  # a value, a file
+def test_the_console_script_exits_with_the_refusals_status(files, command, hexapod):
+    argv, message = next((a, m) for a, m in CASES if " ".join(a) == command)
     argv = [a.format(d=files) for a in argv]
     done = hexapod(*argv, timeout=120)
-    assert done.returncode == 2, (done.returncode, done.stderr[-2000:])
-    assert "Traceback" not in done.stderr, done.stderr[-2000:]
-    last = done.stderr.strip().splitlines()[-1]
-    assert message.format(d=files) in last, done.stderr
-    assert last.startswith(f"hexapod {argv[0]}"), last
+    assert_refused(done.returncode, done.stderr, argv, message.format(d=files))
 
 
 def test_a_file_that_is_not_a_tick_log_is_refused_by_replay(files, tmp_path, thesis_bundle, hexapod):

@@ -278,7 +278,7 @@ def test_the_bundle_carries_the_residual_gain_to_the_runtime(
         (
             "gate_tilt",
             [0.07, 0.03],
-            r"'gate_tilt' = \(0.07, 0.03\); allowed: \[on, full\] with 0 <= on <= full",
+            r"'gate_tilt' = \(0.07, 0.03\); allowed: \(on, full\) with 0 <= on <= full",
         ),
         ("gate_tilt", [-0.01, 0.03], r"'gate_tilt' = \(-0.01, 0.03\); allowed"),
         ("gate_rate", [0.03], r"'gate_rate' = \(0.03,\); allowed"),
