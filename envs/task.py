@@ -154,7 +154,7 @@ class TaskParams(Validated):
             if not lo <= hi:
                 raise ValueError(f"TaskParams.{name} = {(lo, hi)!r}; allowed: low <= high")
         for name in residual.GATE_BANDS:
-            residual.check_gate_band(f"TaskParams.{name}", tuple(getattr(self, name)))
+            residual.check_gate_band(f"TaskParams.{name}", getattr(self, name))
         if self.task != "residual" and self.gated:
             raise ValueError(
                 f"TaskParams.gate_tilt = {self.gate_tilt!r}, gate_rate = {self.gate_rate!r} with task "

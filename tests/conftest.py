@@ -23,7 +23,8 @@ import sys
 # 57 + 89 s -> 31 + 40 s at the full level, for 27-32 % slower programs (200 steps). The
 # commands keep XLA's defaults.
 SUITE_XLA_FLAGS = "--xla_cpu_use_fusion_emitters=false"
-os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {SUITE_XLA_FLAGS}".strip()
+if SUITE_XLA_FLAGS not in os.environ.get("XLA_FLAGS", ""):  # once (tests/float32's process inherits it)
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {SUITE_XLA_FLAGS}".strip()
 
 import jax  # noqa: E402
 import pytest  # noqa: E402

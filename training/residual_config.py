@@ -170,7 +170,7 @@ class TrainConfig(Validated):
                 f"num_envs x num_steps_per_env = {self.num_envs * self.num_steps_per_env}"
             )
         for name in residual.GATE_BANDS:
-            residual.check_gate_band(f"TrainConfig.{name}", tuple(getattr(self, name)))
+            residual.check_gate_band(f"TrainConfig.{name}", getattr(self, name))
         for name in ("actor_hidden", "critic_hidden"):
             widths = getattr(self, name)
             if not widths or any(isinstance(w, bool) or not isinstance(w, int) for w in widths):

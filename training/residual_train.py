@@ -490,7 +490,7 @@ def stored_run(run_dir: str | Path) -> StoredRun:
     # slopes and terrain trained on the level plane with `RandomizationParams`' other defaults;
     # one of 2026-12-24 (638f392 to 8a01219) held the two slope settings beside the others; one
     # from before the disturbance gate (3ea898e) applied its whole action: no gate
-    no_gate = {"gate_tilt": list(residual.NO_GATE), "gate_rate": list(residual.NO_GATE)}
+    no_gate = {name: list(residual.NO_GATE) for name in residual.GATE_BANDS}
     config = {"engine": "mjx", "terrain": to_dict(TerrainParams()), **no_gate, **meta["config"]}
     if "randomization" not in config:
         slopes = {k: config.pop(k) for k in ("slope", "sloped_fraction") if k in config}

@@ -39,6 +39,7 @@ READINGS_LAYOUT: tuple[tuple[str, int], ...] = (
     ("roll_pitch", 2),
 )
 READINGS_SIZE = layout_size(READINGS_LAYOUT)
+READINGS_SLICES = tuple(layout_slices(READINGS_LAYOUT).values())  # in `Readings`' order
 
 
 class Readings(NamedTuple):
@@ -58,7 +59,7 @@ def readings_views(packed: np.ndarray) -> Readings:
             f"packed readings: shape {packed.shape}, dtype {packed.dtype}; allowed: a contiguous "
             f"float64 vector of {READINGS_SIZE}"
         )
-    return Readings(*(packed[part] for part in layout_slices(READINGS_LAYOUT).values()))
+    return Readings(*(packed[part] for part in READINGS_SLICES))
 
 
 @dataclass

@@ -4,7 +4,7 @@ traceback. Each case is refused before any compilation or simulation, so the fil
 
 The cases run `hexapod_mjx.cli.main` in this process (what the console script calls: a fresh
 interpreter per case imported JAX, MuJoCo and torch again, 5-25 s each on the 2-core CI machine);
-one case runs the console script's module in its own process, for the process's exit status."""
+two cases run the console script in its own process, for the process's exit status."""
 
 from __future__ import annotations
 
