@@ -4,8 +4,9 @@ Each subcommand is a module of `hexapod_mjx.commands` with ``add_arguments(parse
 ``run(args) -> int``; to add one, write the module and append a `Command`. The command modules
 import JAX, MuJoCo and torch inside ``run``, so ``hexapod --help`` stays fast and ``hexapod run``
 on the robot imports the NumPy runtime only. For the commands marked ``jax``, the registry adds
-``--jax-cache`` and calls `startup.start_jax` before ``run`` (MJX imported quietly, the
-persistent compilation cache on). ``hexapod --processes N COMMAND`` runs the commands marked
+``--jax-cache``, sets ``XLA_FLAGS`` (`startup.xla_flags`: the CPU backend without its fusion
+emitters) and calls `startup.start_jax` before ``run`` (MJX imported quietly, the persistent
+compilation cache on). ``hexapod --processes N COMMAND`` runs the commands marked
 ``scales`` as N processes (`hexapod_mjx.scaleout`: one per core by default; 1 is one process).
 """
 
@@ -191,6 +192,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     # before anything loads mujoco or jax, here and in the processes launched below (they inherit it)
     for key, value in getattr(command.module, "environment", dict)().items():
         os.environ.setdefault(key, value)
+    if command.jax:  # before JAX starts its backend; launched processes inherit it
+        os.environ["XLA_FLAGS"] = startup.xla_flags(os.environ.get("XLA_FLAGS", ""))
     place = scaleout.Place.from_environ()
     if place.world_size == 1:  # not started by torchrun: start the run's processes here
         processes = args.processes or (

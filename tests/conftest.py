@@ -15,16 +15,16 @@ import pathlib
 import subprocess
 import sys
 
-# XLA's CPU backend without its MLIR fusion emitters (`--xla_cpu_use_fusion_emitters=false`: the
-# elemental emitters), before JAX starts its backend; the suite's subprocesses inherit it. The
-# suite is compile-bound and the fusion emitters are most of the compile (openxla/xla#41173 is
-# a report of their cost): measured on the 2-core CI machine (2026-12-25, one core, cold, the
-# residual env's reset and step at batch 2): 40 + 49 s -> 17 + 28 s at the suite's level below,
-# 57 + 89 s -> 31 + 40 s at the full level, for 27-32 % slower programs (200 steps). The
-# commands keep XLA's defaults.
-SUITE_XLA_FLAGS = "--xla_cpu_use_fusion_emitters=false"
-if SUITE_XLA_FLAGS not in os.environ.get("XLA_FLAGS", ""):  # once (tests/float32's process inherits it)
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {SUITE_XLA_FLAGS}".strip()
+from hexapod_mjx.commands import startup  # imports no JAX
+
+# XLA's CPU backend without its MLIR fusion emitters, as the commands run it
+# (`startup.xla_flags`), before JAX starts its backend, for the library calls that bypass the
+# CLI; the suite's subprocesses inherit it (tests/float32's process among them). The suite is
+# compile-bound and the fusion emitters are most of a compile (openxla/xla#41173 is a report of
+# their cost): measured on the 2-core CI machine (2026-12-25, one core, cold, the residual env's
+# reset and step at batch 2): 40 + 49 s -> 17 + 28 s at the suite's level below, 57 + 89 s ->
+# 31 + 40 s at the full level.
+os.environ["XLA_FLAGS"] = startup.xla_flags(os.environ.get("XLA_FLAGS", ""))
 
 import jax  # noqa: E402
 import pytest  # noqa: E402

@@ -20,6 +20,9 @@ from hexapod_mjx.envs.task import RewardScales, TaskParams
 from hexapod_mjx.params import TerrainParams, Validated, param
 from hexapod_mjx.sim import engine_param
 
+META = "meta.json"  # a run folder's configuration, base controller and provenance
+STATE = "state.pt"  # a run folder's PPO state (policy, optimizer, curriculum)
+
 
 def _choice(default: Any, choices: tuple, why: str) -> Any:
     return param(default, unit="", choices=choices, source="chosen", why=why)

@@ -54,11 +54,9 @@ from hexapod_mjx.envs.rsl_rl_env import RslRlVecEnv
 from hexapod_mjx.envs.task import TaskParams
 from hexapod_mjx.params import TerrainParams, from_dict, to_dict
 from hexapod_mjx.sim import resolve_engine
-from hexapod_mjx.training.residual_config import TrainConfig, rsl_rl_config
+from hexapod_mjx.training.residual_config import META, STATE, TrainConfig, rsl_rl_config
 from hexapod_mjx.training.tune import run_metadata
 
-META = "meta.json"
-STATE = "state.pt"
 HISTORY = "history.json"
 
 

@@ -68,12 +68,27 @@ def run(args: argparse.Namespace) -> int:
     """Runs the comparison; prints the JSON (exit 0; 2 for a refused input)."""
     if args.robots is not None and args.policy is None:
         return refuse("residual-eval", "--robots goes with --policy (a run compares on its own batch)")
+    missing = _missing_files(args)  # before the envs, torch and rsl-rl load: a refusal in seconds
+    if missing:
+        return refuse("residual-eval", missing)
     with contextlib.redirect_stdout(sys.stderr):  # stdout carries only the JSON (mujoco.mjx prints there)
         results = _command_results(args)
     if isinstance(results, int):
         return results
     write_json_result(results, args.json)
     return 0
+
+
+def _missing_files(args: Any) -> str:
+    """What the comparison needs and is not there: the policy and its weights (--policy), or a
+    run folder's meta.json and PPO state; "" when all are."""
+    from hexapod_mjx.training.residual_config import META, STATE
+
+    if args.policy is not None:
+        missing = [str(f) for f in (args.policy, args.policy.with_suffix(".npz")) if not f.is_file()]
+        return f"no {', '.join(missing)}" if missing else ""
+    missing = [name for name in (META, STATE) if not (args.run_dir / name).is_file()]
+    return f"{args.run_dir} has no {', '.join(missing)}" if missing else ""
 
 
 def _command_results(args: Any) -> dict[str, Any] | int:
@@ -93,11 +108,6 @@ def _command_results(args: Any) -> dict[str, Any] | int:
         from hexapod_mjx.eval.evaluate import residual_policy
         from hexapod_mjx.params import from_dict
 
-        npz = args.policy.with_suffix(".npz")
-        missing = [str(f) for f in (args.policy, npz) if not f.is_file()]
-        if missing:
-            print(f"hexapod residual-eval: no {', '.join(missing)}", file=sys.stderr)
-            return 2
         try:  # the loader `hexapod eval` uses: scales, gain, operations, base controller checked
             base, policy, doc = residual_policy(str(args.policy))
             if "task" not in doc:
@@ -115,11 +125,6 @@ def _command_results(args: Any) -> dict[str, Any] | int:
         actor = exported_actor(policy.ops)
     else:
         run_dir = args.run_dir
-        needed = (residual_train.META, residual_train.STATE)
-        missing = [name for name in needed if not (run_dir / name).is_file()]
-        if missing:
-            print(f"hexapod residual-eval: {run_dir} has no {', '.join(missing)}", file=sys.stderr)
-            return 2
         try:
             cfg, base = residual_train.stored_run(run_dir)
         except ValueError as e:

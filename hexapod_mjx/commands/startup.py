@@ -1,5 +1,6 @@
-"""What every JAX command does before its first compilation: MJX imported without Warp's
-notices, and JAX's persistent compilation cache switched on.
+"""What every JAX command does before its first compilation: XLA's CPU backend told to compile
+without its MLIR fusion emitters (`xla_flags`), MJX imported without Warp's notices, and JAX's
+persistent compilation cache switched on.
 
 The cache (`cache_dir`) is ``$XDG_CACHE_HOME/hexapod-mjx/jax`` (``~/.cache/hexapod-mjx/jax``
 without XDG) unless the command's ``--jax-cache DIR`` or the environment variable
@@ -17,6 +18,25 @@ from pathlib import Path
 
 CACHE_ENV = "HEXAPOD_JAX_CACHE"
 _OFF = ("", "off")
+
+FUSION_EMITTERS_FLAG = "--xla_cpu_use_fusion_emitters"
+CPU_XLA_FLAGS = f"{FUSION_EMITTERS_FLAG}=false"
+
+
+def xla_flags(current: str) -> str:
+    """``XLA_FLAGS`` with XLA's CPU fusion emitters off (`CPU_XLA_FLAGS` appended), unless
+    `current` already sets ``--xla_cpu_use_fusion_emitters`` either way (the user's choice stands).
+
+    The CPU backend then emits fused loops with its elemental emitters. Side by side on a 2-core
+    CPU (docs/BENCHMARKS.md, 2026-12-25, one core each): ``hexapod bench`` at batch 256 compiles in
+    18.5 and 17.0 s against 33.3 and 32.4 s, its MJX and env rows as fast or within the
+    pair-to-pair spread, and ``hexapod train`` makes as many PPO steps per second. Accelerator
+    backends ignore ``xla_cpu_*`` flags. XLA reads the variable when JAX starts its backend, so
+    this has to be set before; processes started afterwards inherit it.
+    """
+    if FUSION_EMITTERS_FLAG in current:
+        return current
+    return f"{current} {CPU_XLA_FLAGS}".strip()
 
 
 def default_cache_dir(environ: Mapping[str, str] = os.environ) -> Path:

@@ -143,17 +143,25 @@ def progress_line(row: dict[str, float], budget_s: float) -> str:
 def run(args: argparse.Namespace) -> int:
     """Runs ``hexapod train``; prints the JSON summary to stdout."""
     with contextlib.redirect_stdout(sys.stderr):
+        from hexapod_mjx.training.residual_config import META
+
+        try:  # the checks that need no torch, rsl-rl or envs first: a refusal in seconds
+            config = config_from_args(args)
+        except ValueError as e:
+            return refuse("train", e)
+        run_dir = Path(args.resume or args.run_dir or DEFAULT_ROOT / f"residual-s{config.seed}")
+        if args.resume and not (run_dir / META).is_file():
+            return refuse("train", f"--resume {run_dir}: no {META} there (not a training run's folder)")
+        if not args.resume and (run_dir / META).exists():
+            return refuse("train", f"{run_dir} already holds a run; --resume it or pick --run-dir")
+
         from hexapod_mjx.eval import residual_compare
         from hexapod_mjx.training import residual_export, residual_train
 
         try:
-            config = config_from_args(args)
             residual_train.process_envs(config)  # num_envs splits over the run's processes
         except ValueError as e:
             return refuse("train", e)
-        run_dir = Path(args.resume or args.run_dir or DEFAULT_ROOT / f"residual-s{config.seed}")
-        if not args.resume and (run_dir / residual_train.META).exists():
-            return refuse("train", f"{run_dir} already holds a run; --resume it or pick --run-dir")
         budget_s = config.budget_minutes * 60.0
 
         def progress(row: dict[str, float]) -> None:

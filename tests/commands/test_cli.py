@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import re
 
 import jax
@@ -17,6 +18,7 @@ from jax.experimental.compilation_cache import compilation_cache
 from hexapod_mjx import cli
 from hexapod_mjx.benchmarks import physics as bench
 from hexapod_mjx.commands import bench as bench_command
+from hexapod_mjx.commands import startup, walk
 from hexapod_mjx.identification import joint_resonances
 from hexapod_mjx.model import build_model, hexapod_mjcf
 from hexapod_mjx.params import HexapodParams, parameter_document, parameter_table
@@ -226,6 +228,24 @@ def test_run_benchmark_rejects_bad_arguments():
 
 
 # --- benchmark internals -------------------------------------------------------------------------
+def test_xla_flags_turn_the_cpu_fusion_emitters_off_unless_the_user_chose():
+    off = "--xla_cpu_use_fusion_emitters=false"
+    assert startup.xla_flags("") == off
+    assert startup.xla_flags("--xla_dump_to=d") == f"--xla_dump_to=d {off}"
+    assert startup.xla_flags(startup.xla_flags("--xla_dump_to=d")) == f"--xla_dump_to=d {off}"
+    assert startup.xla_flags("--xla_cpu_use_fusion_emitters=true") == "--xla_cpu_use_fusion_emitters=true"
+
+
+def test_a_jax_command_starts_with_the_commands_xla_flags(monkeypatch):
+    # cli.main sets XLA_FLAGS before the command's JAX starts (start_jax) and before any launch
+    seen = []
+    monkeypatch.setenv("XLA_FLAGS", "--xla_dump_to=d")
+    monkeypatch.setattr(startup, "start_jax", lambda option: seen.append(os.environ["XLA_FLAGS"]))
+    monkeypatch.setattr(walk, "run", lambda args: seen.append(os.environ["XLA_FLAGS"]) or 0)
+    assert cli.main(["walk"]) == 0
+    assert seen == ["--xla_dump_to=d --xla_cpu_use_fusion_emitters=false"] * 2
+
+
 def test_persistent_cache_disabled_really_bypasses_the_cache(tmp_path):
     names = (
         "jax_compilation_cache_dir",
