@@ -22,6 +22,7 @@ import json
 import os
 import sys
 import time
+from pathlib import Path
 
 from hexapod_mjx import scaleout
 from hexapod_mjx.commands.args import add_engine_argument, ranged_arg, refuse
@@ -63,7 +64,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         f"(*.json); unavailable ones are skipped with a note (default: {','.join(CONTROLLERS)})",
     )
     parser.add_argument(
-        "--out", default="eval_report", metavar="DIR", help="report folder (default: eval_report)"
+        "--out",
+        default="eval_report",
+        metavar="DIR",
+        help="report folder, new or empty: a saved report is not overwritten (default: eval_report)",
     )
     parser.add_argument(
         "--quick",
@@ -109,6 +113,9 @@ def run(args: argparse.Namespace) -> int:
                 config.load_controller(name)
             except (ValueError, OSError) as e:
                 return refuse("eval", e)
+    out = Path(args.out)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):  # a saved report stays as it is
+        return refuse("eval", f"--out {out} exists and is not an empty folder; choose a new report folder")
     for key, value in environment().items():  # as cli.main did, for callers of run() alone
         os.environ.setdefault(key, value)
     main = scaleout.is_main()  # one log and one report for a run's processes

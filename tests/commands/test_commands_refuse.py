@@ -28,6 +28,8 @@ def files(tmp_path_factory):
     doc = {"format": "hexapod-mjx controller", "schema": 1, "controller": {"gait": {"cycle_time": -1.0}}}
     (d / "range.json").write_text(json.dumps(doc))
     (d / "bundle").mkdir()
+    (d / "report").mkdir()
+    (d / "report" / "metrics.json").write_text("{}")  # a report saved earlier
     return d
 
 
@@ -77,6 +79,7 @@ CASES = [
     (["eval", "--controllers", "nobody"], "unknown controller 'nobody'"),
     (["eval", "--controllers", "{d}/missing.json"], "No such file"),
     (["eval", "--dpi", "10"], "allowed range 30 to 300"),
+    (["eval", "--out", "{d}/report"], "exists and is not an empty folder; choose a new report folder"),
     (["export", "--out", "{d}/out", "--params", "{d}/range.json"], "cycle_time"),
     (["export", "--out", "{d}/out", "--residual-gain", "0.5"], "--residual-gain needs --policy"),
     (["run", "--bundle", "{d}/missing"], "not a directory"),
